@@ -1,0 +1,70 @@
+"""The relaxed-hover baseline: equilibrium, LQR design, and hover after rotor 1 fails."""
+
+import numpy as np
+import pytest
+
+from quadjax import dynamics
+from quadjax.baseline import BaselineConfig, BaselineController, solve_equilibrium
+from quadjax.evaluation import Case, run_cases
+from quadjax.params import make_params
+
+
+def _spinning_state(eq):
+    return dynamics.QuadState(position=np.zeros(3), quaternion=np.array([1.0, 0, 0, 0]), velocity=np.zeros(3),
+                              body_rates=eq.body_rates, rotor_speed=eq.rotor_speed, rotor_accel=np.zeros(4))
+
+
+def test_two_rotor_equilibrium_matches_the_hand_solution():
+    """opposite_ratio 0: rotors 2 and 4 carry the weight, yaw drag balances their torque (SPEC section 3)."""
+    p = make_params("paper")
+    eq = solve_equilibrium(p, failed_rotor=1, opposite_ratio=0.0)
+    w = np.sqrt(p.mass * p.gravity / (2 * p.k_thrust))
+    np.testing.assert_allclose(eq.rotor_speed, [0.0, w, 0.0, w], rtol=1e-9, atol=1e-9)
+    spin = np.sqrt(2 * p.k_torque * w**2 / p.k_yaw)
+    np.testing.assert_allclose(eq.body_rates, [0.0, 0.0, spin], atol=1e-9)
+    assert 19.8 < spin < 20.0  # SPEC section 3: 19.9 rad/s
+
+
+@pytest.mark.parametrize("failed, ratio", [(1, 0.03), (3, 0.02)])
+def test_three_rotor_equilibrium_is_at_rest_in_the_full_model(failed, ratio):
+    """Checked with the simulator's own derivative: no angular acceleration, weight carried on the spin axis."""
+    p = make_params("paper")
+    eq = solve_equilibrium(p, failed_rotor=failed, opposite_ratio=ratio)
+    assert eq.rotor_speed[failed - 1] == 0.0 and eq.tilt_deg > 0.5
+    alive = np.asarray(dynamics.alive_mask(failed - 1))
+    d = dynamics.state_derivative(p, _spinning_state(eq), eq.rotor_speed, np.zeros(3), alive)
+    np.testing.assert_allclose(np.asarray(d.body_rates), 0.0, atol=1e-4)
+    thrust = p.k_thrust * np.sum(eq.rotor_speed**2)
+    np.testing.assert_allclose(thrust * -eq.axis[2], p.mass * p.gravity, rtol=1e-6)
+    opposite = (failed + 1) % 4
+    neighbours = [failed % 4, (failed + 2) % 4]
+    np.testing.assert_allclose(eq.rotor_speed[opposite] ** 2, ratio * eq.rotor_speed[neighbours[0]] ** 2,
+                               rtol=1e-6)
+
+
+def test_no_equilibrium_without_yaw_drag():
+    """paper_strict (k_yaw = 0): the spin grows without bound (SPEC section 3); the solver says so."""
+    with pytest.raises(RuntimeError, match="did not converge"):
+        solve_equilibrium(make_params("paper_strict"))
+
+
+def test_lqr_schedule_is_stable():
+    ctrl = BaselineController()
+    assert ctrl.closed_loop_radius < 1.0
+    assert ctrl.describe()["open_loop_spectral_radius"] >= 1.0  # the reduced attitude needs the feedback
+    for k, rate in zip(ctrl.schedule_gains, ctrl.schedule_rates):
+        assert np.all(np.isfinite(k)), rate
+    with pytest.raises(ValueError, match="failed_rotor"):
+        BaselineController(config=BaselineConfig(failed_rotor=5))
+
+
+def test_baseline_holds_hover_after_rotor_1_fails():
+    """SPEC hover, paper preset, 40 s, rotor 1 failed at t = 0, perturbed starts: no crash, small error."""
+    run = run_cases(BaselineController(), [Case("hover")], seeds=6, duration_s=40.0, record=1)
+    m = run.metrics[0]
+    assert m["crashes"] == 0, m
+    assert m["rmse_worst"] < 0.1, m
+    assert 19.0 < m["yaw_rate_mean"] < 21.0, m  # it settles into the designed spin
+    pwm = np.asarray(run.record.pwm)[:, 0]
+    assert np.all(pwm[:, 0] == 0.0)  # the failed rotor stays at zero
+    assert np.asarray(run.record.position)[-1, 0] == pytest.approx(np.zeros(3), abs=0.1)
