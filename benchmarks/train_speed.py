@@ -14,17 +14,27 @@ Writes the figures and the machine to benchmarks/RESULTS.md (section train_speed
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import shutil
 import tempfile
 import time
+from pathlib import Path
 
 T0 = time.perf_counter()
 
-import jax  # noqa: E402
+from quadjax.xla_flags import cpu_tuning_active  # noqa: E402  (importing quadjax applies its XLA flags)
 
-from quadjax.config import load_preset  # noqa: E402
+XLA_TUNED = cpu_tuning_active()
+
+import jax  # noqa: E402
+from flax import serialization  # noqa: E402
+
+from quadjax.checkpoint import warm_start  # noqa: E402
+from quadjax.config import TrainConfig, load_preset  # noqa: E402
 from quadjax.evaluation import hover_check  # noqa: E402
 from quadjax.export import export_policy  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
+from quadjax.train import _parse_value  # noqa: E402
 from quadjax.trainer import make_trainer  # noqa: E402
 
 
@@ -35,16 +45,29 @@ def main() -> None:
     parser.add_argument("--check_every", type=int, default=4, help="chunks between hover checks")
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--no_write", action="store_true", help="print only; leave RESULTS.md alone")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="TrainConfig overrides, as the training CLI's --FIELD VALUE")
+    parser.add_argument("--keep_going", action="store_true",
+                        help="train on after the first pass (to --max_minutes), checking as before")
+    parser.add_argument("--save_dir", help="keep every checked policy here as UPDATES.npz")
     args = parser.parse_args()
 
     import sys
 
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    sys.path.insert(0, str(Path(__file__).parent))
     from _report import machine_description, write_section
 
-    config = load_preset(args.preset).replace(total_steps=10**9, eval_every=0)
+    overrides = dict(item.split("=", 1) for item in args.set)
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise SystemExit(f"error: unknown TrainConfig field(s) {unknown}")
+    overrides = {k: _parse_value(fields[k], v) for k, v in overrides.items()}
+    config = load_preset(args.preset).replace(total_steps=10**9, eval_every=0, **overrides)
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(config.seed))
+    if config.init_from:
+        state = warm_start(state, config.init_from)
     jax.block_until_ready(state)
     check_time, chunk_times, history = 0.0, [], []
     passed_at = None
@@ -57,16 +80,24 @@ def main() -> None:
         train_clock = time.perf_counter() - T0 - check_time
         if (chunk + 1) % args.check_every == 0:
             t = time.perf_counter()
-            path = export_policy(f"{tmp}/policy.npz", state.replicated.actor, trainer.obs_mean, trainer.obs_std,
+            path = export_policy(f"{tmp}/policy.npz", trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
                                  action_scale=0.15, w_max=float(trainer.env.params.w_max),
                                  u_hover=float(trainer.env.params.u_hover), preset=config.param_preset)
             result = hover_check(Policy.load(path), seeds=args.seeds)
+            if args.save_dir:
+                Path(args.save_dir).mkdir(parents=True, exist_ok=True)
+                updates = int(state.replicated.updates)
+                shutil.copy(path, Path(args.save_dir) / f"{updates}.npz")
+                # Networks only (no replay buffer), enough for --set init_from=...: a warm start.
+                nets = {"state": {"replicated": serialization.to_state_dict(jax.device_get(state.replicated))}}
+                (Path(args.save_dir) / f"{updates}.msgpack").write_bytes(serialization.msgpack_serialize(nets))
             check_time += time.perf_counter() - t
             history.append((train_clock, int(state.replicated.updates), result))
             print(f"{train_clock:7.1f} s  updates {int(state.replicated.updates):7d}  crashes {result['crashes']:3d}"
                   f"  rmse mean {result['rmse_mean']:.3f}  worst {result['rmse_worst']:.3f}", flush=True)
-            if result["passed"]:
+            if result["passed"] and passed_at is None:
                 passed_at = history[-1]
+            if passed_at is not None and not args.keep_going:
                 break
         if train_clock > args.max_minutes * 60:
             break
@@ -79,7 +110,8 @@ def main() -> None:
     lines = [
         f"Machine: {machine_description()}",
         f"Command: `python benchmarks/train_speed.py --preset {args.preset} --max_minutes {args.max_minutes:g}"
-        f" --check_every {args.check_every}`",
+        f" --check_every {args.check_every}" + (f" --set {' '.join(args.set)}" if args.set else "") + "`",
+        f"XLA CPU tuning (quadjax.xla_flags): {'on' if XLA_TUNED else 'off'}",
         "",
         "| figure | value |",
         "|---|---|",

@@ -4,13 +4,18 @@ Modules: `params` (vehicle parameters and presets), `dynamics` (pure rigid-body
 and motor model), `trajectories` (goal paths and wind), `env` (the Brax
 environment), `wrappers` (batching and fresh auto-resets), `rollout`
 (recorded batch runs), `trainer`/`train` (SAC), `export`/`inference`
-(NumPy policies). The model is specified in SPEC.md.
+(NumPy policies), `xla_flags` (CPU compiler flags applied at import).
+The model is specified in SPEC.md.
 
 The top-level names are loaded lazily, so `from quadjax.inference import
 Policy` works on a machine without JAX.
 """
 
 __version__ = "0.1.0"
+
+from quadjax.xla_flags import tune_cpu as _tune_cpu  # noqa: E402
+
+_tune_cpu()  # XLA CPU flags, before JAX starts (see quadjax/xla_flags.py)
 
 _LAZY = {
     "EnvConfig": "quadjax.env",

@@ -18,7 +18,11 @@ from flax import serialization
 
 from quadjax._io import atomic_write_bytes
 
-__all__ = ["save_checkpoint", "load_checkpoint", "CheckpointError"]
+__all__ = ["save_checkpoint", "load_checkpoint", "warm_start", "CheckpointError", "WARM_START_FIELDS"]
+
+WARM_START_FIELDS = ("actor", "actor_average", "critic", "target_critic", "log_alpha")
+"""The parts of a checkpoint a warm start copies (networks and temperature, not
+optimiser states, replay buffer or environments)."""
 
 
 class CheckpointError(RuntimeError):
@@ -48,3 +52,37 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
             raise CheckpointError(f"checkpoint {path} holds an array of shape {np.shape(got)} where this config "
                                   f"needs {np.shape(want)} (different config or device count?)")
     return state, int(payload["next_chunk"])
+
+
+def warm_start(state: Any, source: str | Path) -> Any:
+    """`state` with its networks and temperature taken from the checkpoint at
+    `source` (a checkpoint file or a run directory holding checkpoint.msgpack).
+
+    Optimiser states, the replay buffer, environments and counters stay fresh,
+    so a run on a new task (for example tracking after hover) starts from a
+    policy that already flies. The networks' shapes must match."""
+    path = Path(source)
+    if path.is_dir():
+        path = path / "checkpoint.msgpack"
+    if not path.is_file():
+        raise CheckpointError(f"init_from: no checkpoint at {path}")
+    try:
+        saved = serialization.msgpack_restore(path.read_bytes())["state"]["replicated"]
+    except Exception as err:  # noqa: BLE001 - msgpack raises many types for bad files
+        raise CheckpointError(f"init_from: checkpoint {path} is corrupt: {err}") from err
+    replicated = state.replicated
+    host = jax.device_get(replicated)
+    changes = {}
+    for name in WARM_START_FIELDS:
+        if name not in saved:
+            raise CheckpointError(f"init_from: checkpoint {path} has no {name!r}")
+        try:
+            value = serialization.from_state_dict(getattr(host, name), saved[name])
+        except Exception as err:  # noqa: BLE001
+            raise CheckpointError(f"init_from: {name} in {path} does not match this config's networks: {err}") from err
+        for got, want in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(getattr(host, name))):
+            if np.shape(got) != np.shape(want):
+                raise CheckpointError(f"init_from: {name} in {path} has an array of shape {np.shape(got)} where "
+                                      f"this config needs {np.shape(want)} (different network widths?)")
+        changes[name] = jax.device_put(value, jax.tree.map(lambda x: x.sharding, getattr(replicated, name)))
+    return state.replace(replicated=replicated.replace(**changes))

@@ -37,6 +37,9 @@ class TrainConfig:
     """Seed of every random draw; the same seed and config give the same run on CPU."""
     run_root: str = "runs"
     """Folder under which each run gets its own directory."""
+    init_from: str | None = None
+    """Warm start: a checkpoint file or run directory whose networks and entropy
+    temperature start this run (optimisers, buffer and envs start fresh); None: random init."""
 
     # -- task -----------------------------------------------------------------
     param_preset: str = "paper"
@@ -60,6 +63,10 @@ class TrainConfig:
     makes a crash cost more than any discounted future of staying airborne."""
 
     # -- SAC ------------------------------------------------------------------
+    obs_error_scale: float = 1.0
+    """Goal error (m) that the networks see as 1 (observation normalisation)."""
+    obs_velocity_scale: float = 1.0
+    """Velocity (m/s) that the networks see as 1 (observation normalisation)."""
     num_envs: int = 256
     """Parallel environments stepped together."""
     updates_per_step: int = 16
@@ -95,6 +102,10 @@ class TrainConfig:
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning."""
     grad_clip: float | None = None
+    actor_average: float = 0.0
+    """Decay per update of the exponential moving average of the actor's weights
+    that is evaluated and exported (0: off, export the latest actor). Averaging
+    damps the update-to-update jitter of the deterministic policy."""
     """Global gradient-norm clip; None: off."""
 
     # -- schedule, logging, checkpoints -----------------------------------------
@@ -166,7 +177,8 @@ class TrainConfig:
         need(self.num_envs % num_devices == 0, "num_envs", f"must be divisible by the {num_devices} devices")
         need(self.batch_size % num_devices == 0, "batch_size", f"must be divisible by the {num_devices} devices")
         need(self.eval_envs % num_devices == 0, "eval_envs", f"must be divisible by the {num_devices} devices")
-        for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale"):
+        for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
+                  "obs_velocity_scale"):
             need(math.isfinite(getattr(self, f)) and getattr(self, f) > 0, f, "must be finite and > 0")
         need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
         need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")
@@ -175,6 +187,7 @@ class TrainConfig:
              "must be one or more positive widths")
         need(all(w >= 1 for w in self.critic_hidden) and len(self.critic_hidden) >= 1, "critic_hidden",
              "must be one or more positive widths")
+        need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
         need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
         self.env_config()  # EnvConfig validates the task fields
         return self

@@ -328,12 +328,14 @@ class QuadrotorEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=new_info)
 
 
-def observation_normalization() -> tuple[jax.Array, jax.Array]:
+def observation_normalization(error_scale: float = 1.0, velocity_scale: float = 1.0) -> tuple[jax.Array, jax.Array]:
     """Fixed (mean, std) that bring each observation entry to order one for the
-    networks: goal error and velocity in metres and m/s as they are, rotation
-    entries as they are, roll/pitch rates / 5 rad/s, yaw rate / 20 rad/s (the
-    spin settles near 20 rad/s), PWM centred on 0.5 and divided by 0.25.
-    Stored in every exported policy (SPEC section 6)."""
+    networks: goal error / `error_scale` m and velocity / `velocity_scale` m/s,
+    rotation entries as they are, roll/pitch rates / 5 rad/s, yaw rate / 20 rad/s
+    (the spin settles near 20 rad/s), PWM centred on 0.5 and divided by 0.25.
+    A smaller error scale lets a small network resolve centimetre errors near
+    the goal. Stored in every exported policy (SPEC section 6)."""
     mean = jnp.zeros(OBSERVATION_SIZE, jnp.float32).at[18:22].set(0.5)
-    std = jnp.ones(OBSERVATION_SIZE, jnp.float32).at[15:18].set(jnp.array([5.0, 5.0, 20.0])).at[18:22].set(0.25)
+    std = (jnp.ones(OBSERVATION_SIZE, jnp.float32).at[0:3].set(error_scale).at[12:15].set(velocity_scale)
+           .at[15:18].set(jnp.array([5.0, 5.0, 20.0])).at[18:22].set(0.25))
     return mean, std

@@ -25,7 +25,7 @@ from typing import Any
 
 import jax
 
-from quadjax.checkpoint import load_checkpoint, save_checkpoint
+from quadjax.checkpoint import load_checkpoint, save_checkpoint, warm_start
 from quadjax.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.export import export_policy
 
@@ -78,7 +78,7 @@ def _append_row(path: Path, row: dict) -> None:
 
 def _export(trainer, state, path: Path, extra: dict) -> None:
     params = trainer.env.params
-    export_policy(path, state.replicated.actor, trainer.obs_mean, trainer.obs_std,
+    export_policy(path, trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=float(params.w_max),
                   u_hover=float(params.u_hover), preset=trainer.config.param_preset,
                   metadata={"train_preset": trainer.config.name, "seed": trainer.config.seed, **extra})
@@ -116,6 +116,8 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     elif resume:
         _write_rows(csv_path, [])
     else:
+        if config.init_from:
+            state = warm_start(state, config.init_from)  # fails before the run directory exists
         run_dir.mkdir(parents=True, exist_ok=False)
         config.save(run_dir / "config.json")
 
@@ -160,7 +162,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             }
             last = chunk == config.num_chunks - 1
             if config.eval_every and ((chunk + 1) % config.eval_every == 0 or last):
-                ev = jax.device_get(trainer.evaluate(rep.actor, jax.random.fold_in(eval_key, chunk)))
+                ev = jax.device_get(trainer.evaluate(rep.actor_average, jax.random.fold_in(eval_key, chunk)))
                 row.update({k: float(v) for k, v in ev.items()})
             _append_row(csv_path, row)
             if tb is not None:

@@ -48,6 +48,9 @@ class Replicated:
     """Learner state that is the same on every device."""
 
     actor: Any
+    actor_average: Any
+    """Exponential moving average of the actor's parameters (config.actor_average);
+    the policy that is evaluated and exported. Equal to `actor` when the average is off."""
     critic: Any
     target_critic: Any
     log_alpha: jax.Array
@@ -120,6 +123,11 @@ class Trainer:
     def num_devices(self) -> int:
         return self.mesh.devices.size
 
+    @staticmethod
+    def policy_params(state: TrainState) -> Any:
+        """The actor parameters to evaluate and export (the moving average when on)."""
+        return state.replicated.actor_average
+
 
 def _optimizer(lr: float, clip: float | None) -> optax.GradientTransformation:
     adam = optax.adam(lr)
@@ -148,7 +156,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     actor_opt = _optimizer(config.actor_lr, config.grad_clip)
     critic_opt = _optimizer(config.critic_lr, config.grad_clip)
     alpha_opt = optax.adam(config.alpha_lr)
-    obs_mean, obs_std = observation_normalization()
+    obs_mean, obs_std = observation_normalization(config.obs_error_scale, config.obs_velocity_scale)
     normalize = lambda o: (o - obs_mean) / obs_std
 
     n_local = config.num_envs // n_dev
@@ -165,7 +173,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         critic_params = critic.init(k_critic, obs0, jnp.zeros((1, env.action_size)))
         log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
         replicated = Replicated(
-            actor=actor_params, critic=critic_params, target_critic=critic_params, log_alpha=log_alpha,
+            actor=actor_params, actor_average=actor_params, critic=critic_params, target_critic=critic_params,
+            log_alpha=log_alpha,
             actor_opt=actor_opt.init(actor_params), critic_opt=critic_opt.init(critic_params),
             alpha_opt=alpha_opt.init(log_alpha), env_steps=jnp.zeros((), jnp.int32),
             updates=jnp.zeros((), jnp.int32),
@@ -215,8 +224,10 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         al_updates, alpha_opt_state = alpha_opt.update(al_grad, rep.alpha_opt, rep.log_alpha)
         log_alpha = optax.apply_updates(rep.log_alpha, al_updates)
 
+        actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.actor_average)
+                         if config.actor_average > 0 else actor_params)
         new = rep.replace(
-            actor=actor_params, critic=critic_params,
+            actor=actor_params, actor_average=actor_average, critic=critic_params,
             target_critic=sac.polyak_update(rep.target_critic, critic_params, tau), log_alpha=log_alpha,
             actor_opt=actor_opt_state, critic_opt=critic_opt_state, alpha_opt=alpha_opt_state,
             updates=rep.updates + 1,

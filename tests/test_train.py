@@ -136,3 +136,51 @@ print("ok", int(state.replicated.updates))
                          cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "ok 60" in out.stdout
+
+
+def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
+    import jax
+
+    from quadjax.checkpoint import CheckpointError, warm_start
+    from quadjax.trainer import make_trainer
+
+    source = train(tiny_config(total_steps=40), run_dir=tmp_path / "source", progress=False)
+    saved = Policy.load(source / "policy.npz")
+
+    run = train(tiny_config(total_steps=20, init_from=str(source), learning_starts=100), run_dir=tmp_path / "warm",
+                progress=False)
+    # No updates happened in the warm run (learning_starts > its length), so it exports the source's policy.
+    for a, b in zip(saved.weights, Policy.load(run / "policy.npz").weights, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    trainer = make_trainer(tiny_config(total_steps=20))
+    fresh = trainer.init(jax.random.PRNGKey(0))
+    warm = warm_start(fresh, source / "checkpoint.msgpack")
+    assert int(warm.replicated.updates) == 0 and int(warm.replicated.env_steps) == 0  # counters stay fresh
+    assert not np.array_equal(np.asarray(fresh.replicated.critic["params"]["Dense_0"]["kernel"]),
+                              np.asarray(warm.replicated.critic["params"]["Dense_0"]["kernel"]))
+    wide = make_trainer(tiny_config(actor_hidden=(32, 16))).init(jax.random.PRNGKey(0))
+    with pytest.raises(CheckpointError, match="actor.*shape"):
+        warm_start(wide, source)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        warm_start(fresh, tmp_path / "missing")
+
+
+def test_actor_average_is_what_gets_exported(tmp_path):
+    import jax
+
+    from quadjax.trainer import make_trainer
+
+    config = tiny_config(actor_average=0.9)
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.PRNGKey(0))
+    for _ in range(2):
+        state, _ = trainer.chunk(state)
+    live = jax.tree_util.tree_leaves(state.replicated.actor)
+    average = jax.tree_util.tree_leaves(trainer.policy_params(state))
+    assert any(not np.allclose(a, b) for a, b in zip(live, average, strict=True))  # lags the live actor
+    run = train(config, run_dir=tmp_path / "run", progress=False, stop_after_chunks=2)
+    # The same two chunks in train(): policy.npz holds the average, not the live actor.
+    exported = Policy.load(run / "policy.npz").weights
+    assert np.allclose(exported[0], np.asarray(state.replicated.actor_average["params"]["Dense_0"]["kernel"]))
+    assert not np.allclose(exported[0], np.asarray(state.replicated.actor["params"]["Dense_0"]["kernel"]))
