@@ -254,6 +254,8 @@ class CaseRun:
     record_per_case: int
     seconds: float
     """Wall time of the simulation (compile included)."""
+    compile_seconds: float
+    """Of which tracing and compiling the scan."""
 
     def recorded(self, case_index: int, seed_index: int = 0) -> Rollout:
         """The recorded trajectory of one case and seed, as a one-vehicle Rollout."""
@@ -374,7 +376,11 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b], axis=0), row0, rows)
         return acc, full, state.info["failed_rotor"][rec_idx]
 
-    acc, rows, failed = jax.device_get(run(keys, vehicles, kinds, winds, last_row))
+    args = (keys, vehicles, kinds, winds, last_row)
+    t_compile = time.perf_counter()
+    compiled = run.lower(*args).compile()
+    compile_seconds = time.perf_counter() - t_compile
+    acc, rows, failed = jax.device_get(compiled(*args))
     shape = (n_cases, seeds)
     count = np.maximum(acc["count"], 1)
     per_seed = {
@@ -393,4 +399,4 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         metrics.append({"case": case.label, **dataclasses.asdict(case), **m})
     rec = Rollout(time=np.arange(steps + 1) * dt, failed_rotor=np.asarray(failed), **rows)
     return CaseRun(cases=list(cases), metrics=metrics, per_seed=per_seed, record=rec, record_per_case=record,
-                   seconds=time.perf_counter() - t_start)
+                   seconds=time.perf_counter() - t_start, compile_seconds=compile_seconds)

@@ -1,0 +1,206 @@
+"""Evaluation: metrics on synthetic trajectories, run_cases consistency, the eval CLI and its errors."""
+
+import json
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from quadjax.evaluation import Case, maneuver_metrics, run_cases
+from quadjax.inference import Policy
+from quadjax.rollout import Rollout
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "policies" / "paper_hover.npz"
+DT = 0.01
+
+
+def synthetic(errors: np.ndarray, yaw: np.ndarray, active: np.ndarray | None = None,
+              crashed: np.ndarray | None = None, velocity: np.ndarray | None = None) -> Rollout:
+    """A Rollout whose goal error along x is `errors` (T + 1, N); everything else trivial."""
+    rows, n = errors.shape
+    goal = np.zeros((rows, n, 3))
+    goal[..., 0] = errors
+    zeros = np.zeros((rows, n))
+    rates = np.zeros((rows, n, 3))
+    rates[..., 2] = yaw
+    return Rollout(time=np.arange(rows) * DT, position=np.zeros((rows, n, 3)), goal=goal,
+                   velocity=np.zeros((rows, n, 3)) if velocity is None else velocity,
+                   quaternion=np.tile([1.0, 0, 0, 0], (rows, n, 1)), body_rates=rates, pwm=np.zeros((rows, n, 4)),
+                   rotor_speed=np.zeros((rows, n, 4)), wind=np.zeros((rows, n, 3)), reward=zeros,
+                   active=np.ones((rows, n)) if active is None else active,
+                   crashed=zeros if crashed is None else crashed, failed_rotor=np.ones(n, np.int32))
+
+
+def test_metrics_of_synthetic_hover_with_known_answers():
+    rows = 4001
+    i = np.arange(rows)                               # row i is t = i * 0.01 s
+    err = np.zeros((rows, 3))
+    err[:, 0] = 0.1                                   # constant: rmse 0.1, max 0.1
+    err[:, 1] = np.where(i < 500, 2.5, 0.2)           # big before 5 s: ignored
+    err[3900:, 1] = 0.5                               # the last 101 rows of the window at 0.5
+    err[:, 2] = np.where(i < 1000, 0.0, 4.0)          # a crash at 10 s (error > 3 m)
+    active = np.ones((rows, 3))
+    active[1001:, 2] = 0.0
+    crashed = np.zeros((rows, 3))
+    crashed[1000:, 2] = 1.0
+    yaw = np.stack([np.full(rows, 20.0), np.full(rows, -10.0), np.full(rows, 5.0)], axis=1)
+    m = maneuver_metrics(synthetic(err, yaw, active, crashed), "hover")
+    window = 3501  # rows 500..4000
+    expected_rmse1 = np.sqrt((3400 * 0.2**2 + 101 * 0.5**2) / window)
+    assert m["seeds"] == 3 and m["crashes"] == 1 and m["success_rate"] == pytest.approx(2 / 3)
+    assert m["rmse_mean"] == np.inf and m["rmse_worst"] == np.inf
+    assert m["rmse_mean_flown"] == pytest.approx((0.1 + expected_rmse1) / 2, rel=1e-5)
+    assert m["rmse_worst_flown"] == pytest.approx(expected_rmse1, rel=1e-5)
+    assert m["max_err_worst"] == pytest.approx(4.0)  # the crashed seed's error, in its window
+    assert m["max_err_mean"] == pytest.approx((0.1 + 0.5 + 4.0) / 3)
+    assert m["yaw_rate_mean"] == pytest.approx((20 + 10 + 5) / 3)
+
+
+def test_metrics_of_synthetic_landing():
+    rows = 4001
+    i = np.arange(rows)
+    err = np.where(i < 1200, 0.05, 0.3)[:, None].repeat(2, axis=1)
+    err[2001:] = 9.0                                  # after the cut at 20 s: not part of the run
+    active = np.ones((rows, 2))
+    active[2001:] = 0.0                               # the run ends on the row at t = 20 s
+    vel = np.zeros((rows, 2, 3))
+    vel[2000, :, 2] = [0.4, 0.6]                      # vertical speed when the rotors are cut
+    vel[2001:, :, 2] = 99.0
+    m = maneuver_metrics(synthetic(err, np.zeros((rows, 2)), active, velocity=vel), "land")
+    n = 1501  # rows 500..2000
+    expected = np.sqrt((700 * 0.05**2 + 801 * 0.3**2) / n)
+    assert m["crashes"] == 0
+    assert m["rmse_mean"] == pytest.approx(expected, rel=1e-5)
+    assert m["max_err_worst"] == pytest.approx(0.3)
+    assert m["touchdown_speed_mean"] == pytest.approx(0.5)
+    assert m["touchdown_speed_worst"] == pytest.approx(0.6)
+    assert m["touchdown_horizontal_error_mean"] == pytest.approx(0.3)
+
+
+def test_unknown_maneuver_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown maneuver 'loop'"):
+        Case("loop")
+    with pytest.raises(ValueError, match="unknown maneuver"):
+        maneuver_metrics(synthetic(np.zeros((3, 1)), np.zeros((3, 1))), "loop")
+
+
+def test_run_cases_streaming_metrics_match_the_recorded_trajectories():
+    """The metrics accumulated inside the scan equal maneuver_metrics on the full record."""
+    from quadjax.baseline import BaselineController
+
+    cases = [Case("circle_xy", 1.0), Case("hover", mass_scale=1.1), Case("land")]
+    run = run_cases(BaselineController(), cases, seeds=3, duration_s=21.0, record=3)
+    assert run.record.position.shape == (2101, 9, 3)
+    for c, case in enumerate(cases):
+        rec = jax.tree.map(lambda a, c=c: a[:, c * 3:(c + 1) * 3] if a.ndim > 1 else a, run.record)
+        expected = maneuver_metrics(rec.replace(failed_rotor=rec.failed_rotor[c * 3:(c + 1) * 3]), case.maneuver)
+        for key, value in expected.items():
+            assert run.metrics[c][key] == pytest.approx(value, rel=1e-4, abs=1e-6), (case.label, key)
+    # Each case flies its own vehicle: the heavier one starts at its own hover speed.
+    w0 = np.asarray(run.record.rotor_speed)[0]
+    assert w0[3, 1] == pytest.approx(w0[0, 1] * np.sqrt(1.1), rel=1e-5)
+    # The same seed starts from the same perturbation in every case.
+    q0 = np.asarray(run.record.quaternion)[0]
+    np.testing.assert_allclose(q0[0], q0[3])
+    # Land ends at 20 s.
+    assert np.asarray(run.record.active)[:, 6].sum() == 2001
+
+
+# -- CLI --------------------------------------------------------------------------------------
+
+
+def _policy_arrays() -> dict:
+    with np.load(SHIPPED, allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+def _write(path: Path, arrays: dict) -> Path:
+    np.savez(path, **arrays)
+    return path
+
+
+def test_cli_errors(tmp_path, capsys):
+    from quadjax.eval import main
+
+    assert main(["--policy", str(tmp_path / "nope.npz")]) == 2
+    assert "not found" in capsys.readouterr().err
+    (tmp_path / "bad.npz").write_bytes(b"not a zip file")
+    assert main(["--policy", str(tmp_path / "bad.npz")]) == 2
+    assert "not a readable .npz" in capsys.readouterr().err
+    arrays = _policy_arrays()
+    assert main(["--policy", str(_write(tmp_path / "layout.npz", {**arrays, "obs_layout_version": np.int64(2)}))]) == 2
+    assert "obs_layout_version 2" in capsys.readouterr().err
+    strict = _write(tmp_path / "strict.npz", {**arrays, "preset": np.asarray("paper_strict")})
+    assert main(["--policy", str(strict)]) == 2
+    assert "preset 'paper_strict'" in capsys.readouterr().err
+    truncated = {k: v for k, v in arrays.items() if k != "layer1_weight"}
+    assert main(["--policy", str(_write(tmp_path / "trunc.npz", truncated))]) == 2
+    assert "missing entry 'layer1_weight'" in capsys.readouterr().err
+    assert main(["--policy", str(SHIPPED), "--maneuvers", "hover,loop"]) == 2
+    assert "unknown maneuver 'loop'" in capsys.readouterr().err
+    assert main(["--policy", str(tmp_path)]) == 2
+    assert "not a training run" in capsys.readouterr().err
+    (tmp_path / "x.txt").write_text("hello")
+    assert main(["--policy", str(tmp_path / "x.txt")]) == 2
+    assert "expected an exported policy" in capsys.readouterr().err
+
+
+def test_cli_end_to_end_with_readme(tmp_path, capsys):
+    from quadjax.eval import main
+    from quadjax.report import README_END, README_START
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n\n## Results\n\n{README_START}\nold text\n{README_END}\n\nafter\n")
+    out = tmp_path / "report"
+    rc = main(["--policy", str(SHIPPED), "--out", str(out), "--seeds", "2", "--duration", "6",
+               "--maneuvers", "hover,saddle", "--readme", str(readme)])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["controllers"]) == {"policy", "baseline"}
+    assert summary["main_cases"] == ["hover", "saddle", "hover_wind2", "saddle_wind2"]
+    cases = {m["case"] for m in summary["controllers"]["baseline"]["metrics"]}
+    assert {"hover_wind5", "hover_mass0.8", "hover_inertia1.2", "hover_kT0.9"} <= cases
+    for name in ("hover.png", "saddle.png", "saddle_wind2.png", "robustness.png"):
+        assert (out / name).stat().st_size > 1000
+    report = (out / "report.md").read_text()
+    assert "![hover](hover.png)" in report and "relaxed hover" in report
+    text = readme.read_text()
+    assert text.startswith("# title\n\nbefore\n\n## Results\n") and text.endswith(f"{README_END}\n\nafter\n")
+    assert "old text" not in text and "report/report.md" in text
+    m = {x["case"]: x for x in summary["controllers"]["policy"]["metrics"]}["hover"]
+    assert f"| hover | {m['crashes']}/2 |" in text
+
+
+def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
+    """A training run directory is evaluated through its checkpoint's actor, exactly as its export."""
+    from quadjax.checkpoint import save_checkpoint
+    from quadjax.config import load_preset
+    from quadjax.eval import load_policy
+    from quadjax.export import export_policy
+    from quadjax.trainer import make_trainer
+
+    config = load_preset("paper_hover").replace(num_envs=2, buffer_size=200, batch_size=4, learning_starts=1,
+                                                actor_hidden=(8, 8), critic_hidden=(8, 8, 8), tensorboard=False)
+    trainer = make_trainer(config)
+    state = trainer.init(jax.random.PRNGKey(3))
+    run = tmp_path / "run"
+    run.mkdir()
+    config.save(run / "config.json")
+    save_checkpoint(run / "checkpoint.msgpack", state, 0)
+    export_policy(tmp_path / "direct.npz", state.replicated.actor, trainer.obs_mean, trainer.obs_std,
+                  action_scale=trainer.env.config.action_scale, w_max=900.0, u_hover=float(trainer.env.params.u_hover),
+                  preset=config.param_preset)
+    policy, source = load_policy(run)
+    direct = Policy.load(tmp_path / "direct.npz")
+    obs = np.random.default_rng(0).normal(size=(16, 22)).astype(np.float32)
+    np.testing.assert_array_equal(policy(obs), direct(obs))
+    assert "checkpoint.msgpack" in source
+    shutil.copy(run / "checkpoint.msgpack", tmp_path / "alone.msgpack")
+    with pytest.raises(ValueError, match="no config.json"):
+        load_policy(tmp_path / "alone.msgpack")
+    (run / "checkpoint.msgpack").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_policy(run)
