@@ -57,14 +57,16 @@ def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]
     except Exception as err:  # noqa: BLE001 - any unreadable config is the same user error
         raise EvalError(f"{config_path} is not a readable training config: {err}") from err
     try:
-        payload = serialization.msgpack_restore(ckpt.read_bytes())
-        actor = payload["state"]["replicated"]["actor"]
+        saved = serialization.msgpack_restore(ckpt.read_bytes())["state"]["replicated"]
+        # What the trainer exports: the moving average of the actor where the checkpoint has one.
+        actor = saved["actor_average"] if "actor_average" in saved else saved["actor"]
     except Exception as err:  # noqa: BLE001 - msgpack raises many types for bad files
         raise EvalError(f"checkpoint {ckpt} is corrupt or holds no actor: {err}") from err
     from quadjax.params import make_params
 
     params = make_params(config.param_preset)
-    mean, std = observation_normalization()
+    mean, std = observation_normalization(getattr(config, "obs_error_scale", 1.0),
+                                          getattr(config, "obs_velocity_scale", 1.0))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "policy.npz"
         try:

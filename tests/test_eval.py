@@ -183,14 +183,15 @@ def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     from quadjax.trainer import make_trainer
 
     config = load_preset("paper_hover").replace(num_envs=2, buffer_size=200, batch_size=4, learning_starts=1,
-                                                actor_hidden=(8, 8), critic_hidden=(8, 8, 8), tensorboard=False)
+                                                actor_hidden=(8, 8), critic_hidden=(8, 8, 8), tensorboard=False,
+                                                obs_error_scale=0.5)
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(3))
     run = tmp_path / "run"
     run.mkdir()
     config.save(run / "config.json")
     save_checkpoint(run / "checkpoint.msgpack", state, 0)
-    export_policy(tmp_path / "direct.npz", state.replicated.actor, trainer.obs_mean, trainer.obs_std,
+    export_policy(tmp_path / "direct.npz", trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=900.0, u_hover=float(trainer.env.params.u_hover),
                   preset=config.param_preset)
     policy, source = load_policy(run)
