@@ -58,6 +58,10 @@ class TrainConfig:
     """Initial body rates uniform in [-x, x] rad/s."""
     velocity_max: float = 0.125
     """Initial velocity uniform in [-x, x] m/s."""
+    reward_distance_scale: float = 0.2
+    """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
+    paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
+    c1 c2 per metre): a training choice; evaluation metrics do not use the reward."""
     crash_penalty_steps: int | None = None
     """Worst-case steps charged on a crash; None: ceil(1 / (1 - gamma)), which
     makes a crash cost more than any discounted future of staying airborne."""
@@ -150,6 +154,7 @@ class TrainConfig:
             body_rate_max=self.body_rate_max,
             velocity_max=self.velocity_max,
             crash_penalty_steps=self.resolved_crash_penalty_steps,
+            reward_distance_scale=self.reward_distance_scale,
         )
 
     def replace(self, **changes: Any) -> TrainConfig:
@@ -178,7 +183,7 @@ class TrainConfig:
         need(self.batch_size % num_devices == 0, "batch_size", f"must be divisible by the {num_devices} devices")
         need(self.eval_envs % num_devices == 0, "eval_envs", f"must be divisible by the {num_devices} devices")
         for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
-                  "obs_velocity_scale"):
+                  "obs_velocity_scale", "reward_distance_scale"):
             need(math.isfinite(getattr(self, f)) and getattr(self, f) > 0, f, "must be finite and > 0")
         need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
         need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")
