@@ -419,32 +419,22 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
             mujoco.mj_step(model, data)
     res["mujoco"] = timed(mj_control_step, 1)
 
-    # MJX, vmapped mjx.step, T control steps per jitted scan.
+    # MJX in its own process: an XLA abort while compiling it must not take this one down.
     res["mjx"] = {}
-    try:
-        if not mjx:
-            raise RuntimeError("skipped (--no_mjx)")
-        from mujoco import mjx
-
-        mx = mjx.put_model(model)
-        for n in sizes:
-            d0 = jax.vmap(lambda _: mjx.make_data(mx))(jnp.arange(n))
-            d0 = d0.replace(ctrl=jnp.tile(jnp.asarray(ctrl, jnp.float32), (n, 1)))
-            steps = max(1, 2000 // n)
-
-            @jax.jit
-            def run(d, steps=steps):
-                body = lambda d, _: (jax.lax.fori_loop(0, substeps, lambda i, d: jax.vmap(mjx.step, (None, 0))(mx, d),  # noqa: E731
-                                                       d), None)
-                return jax.lax.scan(body, d, None, length=steps)[0]
-
-            state = {"d": d0}
-
-            def call(run=run, state=state):
-                state["d"] = jax.block_until_ready(run(state["d"]))
-            res["mjx"][n] = timed(call, n * steps)
-    except Exception as err:  # noqa: BLE001 (MJX is optional: report why it did not run)
-        res["mjx_error"] = f"{type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}"
+    if not mjx:
+        res["mjx_error"] = "skipped (--no_mjx)"
+    else:
+        out = subprocess.run([sys.executable, __file__, "--mjx_worker", json.dumps([list(sizes), seconds])],
+                             cwd=ROOT, capture_output=True, text=True, timeout=900)
+        line = next((x for x in reversed(out.stdout.splitlines()) if x.startswith("MJX ")), None)
+        if line:
+            got = json.loads(line[4:])
+            res["mjx"] = {int(k): v for k, v in got.get("rates", {}).items()}
+            if "error" in got:
+                res["mjx_error"] = got["error"]
+        else:
+            err = [x for x in out.stderr.splitlines() if "Check failed" in x or "Error" in x][-1:] or ["no output"]
+            res["mjx_error"] = f"the process exited with {out.returncode}: {err[0][-200:]}"
 
     # quadjax: jitted scan of the vmapped full env step (the library as users get it).
     env = QuadrotorEnv(EnvConfig())
@@ -481,6 +471,45 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
         zeros = np.zeros((n, 4), np.float32)
         res["gym_vector"][n] = timed(lambda venv=venv, zeros=zeros: venv.step(zeros), n)
     return res
+
+
+def _mjx_worker(sizes: list[int], seconds: float) -> None:
+    """MJX rates (vmapped `mjx.step`, num_substeps per control step, T control steps per jitted scan)."""
+    import jax
+    import jax.numpy as jnp
+
+    from quadjax import mjcf
+    from quadjax.params import make_params
+
+    params, rates = make_params(), {}
+    try:
+        from mujoco import mjx
+
+        model = mjcf.load_model()
+        mx = mjx.put_model(model)
+        hover = float(params.mass * params.gravity / 3)
+        ctrl = jnp.asarray([0.0, hover, hover, hover], jnp.float32)
+        for n in sizes:
+            d = jax.vmap(lambda _: mjx.make_data(mx))(jnp.arange(n))
+            d = d.replace(ctrl=jnp.tile(ctrl, (n, 1)))
+            steps = max(1, 2000 // n)
+            substep = jax.vmap(mjx.step, (None, 0))
+
+            @jax.jit
+            def run(d, steps=steps, substep=substep):
+                def body(d, _):
+                    return jax.lax.fori_loop(0, params.num_substeps, lambda i, d: substep(mx, d), d), None
+                return jax.lax.scan(body, d, None, length=steps)[0]
+
+            d = jax.block_until_ready(run(d))
+            count, t = 0, time.perf_counter()
+            while time.perf_counter() - t < seconds:
+                d = jax.block_until_ready(run(d))
+                count += n * steps
+            rates[n] = count / (time.perf_counter() - t)
+            print("MJX " + json.dumps(dict(rates=rates)), flush=True)
+    except Exception as err:  # noqa: BLE001 (MJX is optional: report why it did not run)
+        print("MJX " + json.dumps(dict(rates=rates, error=f"{type(err).__name__}: {str(err)[:200]}")), flush=True)
 
 
 def _fmt(x: float | None, digits: int = 0) -> str:
@@ -610,7 +639,8 @@ def main() -> None:
     parser.add_argument("--budget_minutes", type=float, default=30.0, help="training clock per trainer")
     parser.add_argument("--trainers", default=",".join(TRAINERS), help=f"comma-separated subset of {TRAINERS}")
     parser.add_argument("--check_every_s", type=float, default=None,
-                        help="training seconds between hover checks (default: budget / 15, at least 30 s)")
+                        help="training seconds between hover checks (default: budget / 15, at least 30 s; "
+                             "--tiny: budget / 2)")
     parser.add_argument("--seeds", type=int, default=100, help="hover check seeds")
     parser.add_argument("--check_duration_s", type=float, default=40.0, help="hover check duration")
     parser.add_argument("--tiny", action="store_true", help="plumbing: tiny nets/batches, 2-seed 1 s checks")
@@ -623,13 +653,18 @@ def main() -> None:
     parser.add_argument("--no_write", action="store_true", help="print only; leave RESULTS.md alone")
     parser.add_argument("--json", default=None, help="also write the raw results to this file")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--mjx_worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         return _worker(json.loads(args.worker))
+    if args.mjx_worker:
+        return _mjx_worker(*json.loads(args.mjx_worker))
     if args.tiny:
         args.seeds, args.check_duration_s = min(args.seeds, 2), min(args.check_duration_s, 1.0)
     if args.check_every_s is None:
-        args.check_every_s = 0.0 if args.tiny else max(30.0, args.budget_minutes * 60 / 15)
+        # --tiny: one check mid-budget and one at its end (each check is off the clock, so checking
+        # after every tiny chunk would stretch the run without end).
+        args.check_every_s = args.budget_minutes * 30 if args.tiny else max(30.0, args.budget_minutes * 60 / 15)
     args.sizes = tuple(int(n) for n in args.sizes.split(","))
     names = [] if args.throughput_only else [n.strip() for n in args.trainers.split(",") if n.strip()]
     for n in names:
