@@ -27,9 +27,8 @@ from quadjax.xla_flags import cpu_tuning_active  # noqa: E402  (importing quadja
 XLA_TUNED = cpu_tuning_active()
 
 import jax  # noqa: E402
-from flax import serialization  # noqa: E402
 
-from quadjax.checkpoint import warm_start  # noqa: E402
+from quadjax.checkpoint import save_networks, warm_start  # noqa: E402
 from quadjax.config import TrainConfig, load_preset  # noqa: E402
 from quadjax.evaluation import hover_check  # noqa: E402
 from quadjax.export import export_policy  # noqa: E402
@@ -88,9 +87,7 @@ def main() -> None:
                 Path(args.save_dir).mkdir(parents=True, exist_ok=True)
                 updates = int(state.replicated.updates)
                 shutil.copy(path, Path(args.save_dir) / f"{updates}.npz")
-                # Networks only (no replay buffer), enough for --set init_from=...: a warm start.
-                nets = {"state": {"replicated": serialization.to_state_dict(jax.device_get(state.replicated))}}
-                (Path(args.save_dir) / f"{updates}.msgpack").write_bytes(serialization.msgpack_serialize(nets))
+                save_networks(Path(args.save_dir) / f"{updates}.msgpack", state)  # for --set init_from=...
             check_time += time.perf_counter() - t
             history.append((train_clock, int(state.replicated.updates), result))
             print(f"{train_clock:7.1f} s  updates {int(state.replicated.updates):7d}  crashes {result['crashes']:3d}"

@@ -18,7 +18,7 @@ from flax import serialization
 
 from quadjax._io import atomic_write_bytes
 
-__all__ = ["save_checkpoint", "load_checkpoint", "warm_start", "CheckpointError", "WARM_START_FIELDS"]
+__all__ = ["save_checkpoint", "load_checkpoint", "save_networks", "warm_start", "CheckpointError", "WARM_START_FIELDS"]
 
 WARM_START_FIELDS = ("actor", "actor_average", "critic", "target_critic", "log_alpha")
 """The parts of a checkpoint a warm start copies (networks and temperature, not
@@ -54,14 +54,29 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
     return state, int(payload["next_chunk"])
 
 
+def save_networks(path: str | Path, state: Any) -> Path:
+    """Write only the learner's networks and temperature (no replay buffer or
+    environments: a few hundred KB) atomically, as a warm start for `init_from`."""
+    replicated = jax.device_get(state.replicated)
+    nets = {name: serialization.to_state_dict(getattr(replicated, name)) for name in WARM_START_FIELDS}
+    atomic_write_bytes(path, serialization.msgpack_serialize({"state": {"replicated": nets}}))
+    return Path(path)
+
+
 def warm_start(state: Any, source: str | Path) -> Any:
     """`state` with its networks and temperature taken from the checkpoint at
-    `source` (a checkpoint file or a run directory holding checkpoint.msgpack).
+    `source`: a checkpoint file, a run directory holding checkpoint.msgpack, or
+    a networks file written by `save_networks` (relative paths are looked up
+    in the working directory, then in the repository, where policies/ is).
 
     Optimiser states, the replay buffer, environments and counters stay fresh,
     so a run on a new task (for example tracking after hover) starts from a
     policy that already flies. The networks' shapes must match."""
     path = Path(source)
+    if not path.exists() and not path.is_absolute():
+        # Presets name files shipped in the repository (policies/...): also look there.
+        in_repo = Path(__file__).resolve().parents[1] / path
+        path = in_repo if in_repo.exists() else path
     if path.is_dir():
         path = path / "checkpoint.msgpack"
     if not path.is_file():

@@ -80,7 +80,9 @@ class TrainConfig:
     buffer_size: int = 1_048_576
     """Replay capacity (a multiple of num_envs)."""
     learning_starts: int = 20
-    """Vectorised env steps of random-policy data before updates begin."""
+    """Vectorised env steps of data before updates begin: random actions, or the
+    loaded policy's own actions when warm-started (init_from), so that its critic
+    does not first fit a few thousand transitions and drag the policy down."""
     actor_hidden: tuple[int, ...] = (64, 64)
     """Actor hidden layer widths (two ReLU layers in the paper)."""
     critic_hidden: tuple[int, ...] = (64, 64, 64)
@@ -122,7 +124,9 @@ class TrainConfig:
     eval_every: int = 4
     """Chunks between evaluations; 0: never."""
     eval_envs: int = 32
-    """Seeds per evaluation (deterministic policy, SPEC hover, 10 s)."""
+    """Seeds per evaluation (deterministic policy, SPEC hover seeds and metric)."""
+    eval_seconds: float = 40.0
+    """Length of each evaluation flight (s); rmse over t >= 5 s, as the hover check."""
     tensorboard: bool = True
     """Also write TensorBoard event files."""
     policy_snapshots: bool = True
@@ -175,6 +179,7 @@ class TrainConfig:
         for f in ("num_envs", "updates_per_step", "batch_size", "buffer_size", "total_steps", "chunk_steps",
                   "checkpoint_every", "eval_envs", "episode_length"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
+        need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
         need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
         need(self.eval_every >= 0, "eval_every", "must be >= 0")
         need(self.buffer_size % self.num_envs == 0, "buffer_size", f"must be a multiple of num_envs ({self.num_envs})")

@@ -7,7 +7,11 @@
 Each run writes to its own directory: `config.json` (the resolved config),
 `metrics.csv` (one row per chunk), TensorBoard events in `tb/`, PNG plots of
 the training curves, `checkpoint.msgpack` (atomic, the whole training state)
-and `policy.npz` (the exported policy, SPEC section 6). A run killed at any
+`policy.npz` (the exported policy, SPEC section 6, at the last checkpoint) and
+`best_policy.npz` (the policy of the best evaluation so far: no crash, lowest
+worst-seed hover rmse; SAC's policies fluctuate from one evaluation to the
+next, so this is the one to fly) with its networks in `best_networks.msgpack`
+(a warm start for another run: `--init_from`). A run killed at any
 moment resumes from its last checkpoint with `--resume`, with nothing lost or
 duplicated in `metrics.csv`.
 """
@@ -25,7 +29,7 @@ from typing import Any
 
 import jax
 
-from quadjax.checkpoint import load_checkpoint, save_checkpoint, warm_start
+from quadjax.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.export import export_policy
 
@@ -76,6 +80,20 @@ def _append_row(path: Path, row: dict) -> None:
         writer.writerow(row)
 
 
+EVAL_FIELDS = ("eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst")
+
+
+def _is_better(row: dict, best: dict | None) -> bool:
+    """Whether an evaluated row beats `best`: no crash, then a lower worst-seed rmse."""
+    try:
+        crashes, worst = float(row["eval_crashes"]), float(row["eval_rmse_worst"])
+    except (KeyError, TypeError, ValueError):  # no evaluation in this row
+        return False
+    if crashes != 0 or not math.isfinite(worst):
+        return False
+    return best is None or worst < float(best["eval_rmse_worst"])
+
+
 def _export(trainer, state, path: Path, extra: dict) -> None:
     params = trainer.env.params
     export_policy(path, trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
@@ -106,6 +124,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     trainer = make_trainer(config)  # validates the config before compiling anything
     run_dir = Path(run_dir) if run_dir is not None else _run_dir(config)
     ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
+    best_path = run_dir / "best_policy.npz"
 
     state = trainer.init(jax.random.PRNGKey(config.seed))
     start_chunk = 0
@@ -133,6 +152,9 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                    config.chunk_steps * config.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
                    desc=config.name)
     rows = _read_rows(csv_path, start_chunk)
+    best = None
+    for previous in rows:
+        best = previous if _is_better(previous, best) else best
     t_start = time.perf_counter()
     elapsed_before = float(rows[-1]["wall_time_s"]) if rows else 0.0
     end_chunk = config.num_chunks if stop_after_chunks is None else min(config.num_chunks,
@@ -164,6 +186,11 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             if config.eval_every and ((chunk + 1) % config.eval_every == 0 or last):
                 ev = jax.device_get(trainer.evaluate(rep.actor_average, jax.random.fold_in(eval_key, chunk)))
                 row.update({k: float(v) for k, v in ev.items()})
+                if _is_better(row, best):
+                    best = row
+                    _export(trainer, state, best_path, {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
+                                                        **{k: row[k] for k in EVAL_FIELDS}})
+                    save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --init_from
             _append_row(csv_path, row)
             if tb is not None:
                 for key, value in row.items():
@@ -269,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"run directory: {run_dir}\npolicy: {run_dir / 'policy.npz'}")
+    if (run_dir / "best_policy.npz").exists():
+        print(f"best evaluated policy: {run_dir / 'best_policy.npz'}")
     return 0
 
 

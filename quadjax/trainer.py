@@ -7,7 +7,8 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
 - `chunk(state) -> (state, ChunkMetrics)`: `config.chunk_steps` vectorised env
   steps, each followed by `updates_per_step` gradient updates, as one XLA
   program (`lax.scan`), with the state donated so buffers are updated in place;
-- `evaluate(actor_params, key) -> dict`: deterministic 10 s hover runs.
+- `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
+  `config.eval_seconds` long) with the hover check's rmse.
 
 Data parallelism: the state is split into `replicated` (parameters, optimiser
 states: identical on every device) and `local` (env batch, replay buffer, keys:
@@ -148,7 +149,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
 
     env = QuadrotorEnv(config.env_config(), make_params(config.param_preset))
     train_env = wrap_for_training(env)
-    eval_env = QuadrotorEnv(dataclasses.replace(config.env_config(), trajectories=("hover",),
+    eval_steps = int(round(config.eval_seconds / float(env.params.dt)))
+    eval_env = QuadrotorEnv(dataclasses.replace(config.env_config(eval_steps), trajectories=("hover",),
                                                 tilt_deg=(1.25, 5.0), crash_penalty_steps=None),
                             env.params)
     actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
@@ -246,7 +248,9 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         random_action = jax.random.uniform(k_rand, policy_action.shape, minval=-1.0, maxval=1.0)
         explore = jax.random.uniform(k_mask, (n_local, 1)) < config.random_action_prob
         warmup = rep.env_steps < config.learning_starts
-        action = jnp.where(jnp.logical_or(explore, warmup), random_action, policy_action)
+        # A warm-started run fills its buffer with its own (already flying) policy's actions.
+        random_warmup = warmup if config.init_from is None else jnp.zeros((), bool)
+        action = jnp.where(jnp.logical_or(explore, random_warmup), random_action, policy_action)
 
         next_state = train_env.step(loc.env_state, action)
         transition = sac.Transition(

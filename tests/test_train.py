@@ -18,7 +18,8 @@ from quadjax.train import TrainingDiverged, main, train
 
 TINY = dict(num_envs=8, buffer_size=8 * 100, chunk_steps=20, updates_per_step=2, batch_size=16,
             learning_starts=10, total_steps=80, checkpoint_every=1, eval_every=2, eval_envs=2,
-            actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False)
+            actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False,
+            eval_seconds=6.0)
 TINY_ARGS = [f"--{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
 DETERMINISTIC_COLUMNS = ["chunk", "env_steps", "updates", "episode_return", "crashes", "alpha", "q_loss",
                          "actor_loss", "eval_return"]
@@ -184,3 +185,14 @@ def test_actor_average_is_what_gets_exported(tmp_path):
     exported = Policy.load(run / "policy.npz").weights
     assert np.allclose(exported[0], np.asarray(state.replicated.actor_average["params"]["Dense_0"]["kernel"]))
     assert not np.allclose(exported[0], np.asarray(state.replicated.actor["params"]["Dense_0"]["kernel"]))
+
+
+def test_best_policy_rule_needs_no_crash_then_lower_worst_rmse():
+    from quadjax.train import _is_better
+
+    row = lambda crashes, worst: {"eval_crashes": str(crashes), "eval_rmse_worst": str(worst)}
+    assert _is_better(row(0, 0.3), None)
+    assert not _is_better(row(1, 0.01), None)                   # a crash never wins
+    assert not _is_better(row(0, float("inf")), None)
+    assert not _is_better({"eval_crashes": "", "eval_rmse_worst": ""}, None)  # chunk without evaluation
+    assert _is_better(row(0, 0.2), row(0, 0.3)) and not _is_better(row(0, 0.3), row(0, 0.2))
