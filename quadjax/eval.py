@@ -12,7 +12,8 @@ or the actor of a training checkpoint) and for the relaxed-hover baseline
 (`quadjax.baseline`), on the same seeds. Also a robustness sweep (wind level 0..5
 m/s, mass, inertia and thrust coefficient scaled by 0.8..1.2, on the hover). Writes
 `report.md` (one page, with the figures), `summary.md`, `summary.json` and the PNGs
-into --out; with --readme, rewrites that README's results region from the report.
+into --out; with --readme, rewrites that README's results region from the report; with
+--video, also renders the saddle (--video-case) of each controller with MuJoCo (`quadjax.render`).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 from quadjax.inference import Policy, PolicyFileError
 from quadjax.trajectories import MANEUVERS
 
-__all__ = ["load_policy", "run_suite", "suite_cases", "main", "EvalError"]
+__all__ = ["load_policy", "run_suite", "suite_cases", "write_videos", "main", "EvalError"]
 
 SWEEP_WIND = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
 SWEEP_SCALES = (0.8, 0.9, 1.0, 1.1, 1.2)
@@ -144,6 +145,7 @@ def _records(run, figure_cases: list[str]) -> dict[str, dict]:
         rec = run.recorded(labels.index(case))
         out[case] = {"time": np.asarray(rec.time), "position": np.asarray(rec.position)[:, 0],
                      "goal": np.asarray(rec.goal)[:, 0], "pwm": np.asarray(rec.pwm)[:, 0],
+                     "quaternion": np.asarray(rec.quaternion)[:, 0],  # for --video
                      "active": np.asarray(rec.active)[:, 0], "crashed": bool(np.asarray(rec.crashed)[:, 0].max() > 0.5)}
     return out
 
@@ -228,7 +230,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--failed-rotor", type=int, default=1, help="rotor that fails at t = 0 (1..4, default 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the perturbations and wind directions")
     parser.add_argument("--readme", help="also rewrite this README's results region from the report")
+    parser.add_argument("--video", action="store_true", help="also render seed 0 of --video-case for each controller "
+                        "with MuJoCo (offscreen, MUJOCO_GL=egl on a headless machine) into --out as "
+                        "<case>_<controller>.gif; without OpenGL, says so and the rest of the evaluation runs")
+    parser.add_argument("--video-case", help="maneuver of the videos (default saddle, or the first of --maneuvers)")
+    parser.add_argument("--video-format", default="gif", choices=("gif", "mp4"), help="gif (default) or mp4 "
+                        "(needs ffmpeg: pip install imageio-ffmpeg)")
     return parser
+
+
+def write_videos(results: dict, out: Path, case: str, fmt: str = "gif") -> list[Path]:
+    """Render the recorded seed 0 of `case` for every controller of `results` (`quadjax.render`).
+
+    Raises `quadjax.render.RenderUnavailable` when no OpenGL context can be made."""
+    from quadjax.render import VideoConfig, render_rollout
+
+    paths = []
+    for name, res in results["controllers"].items():
+        rec = res["records"][case]
+        label = f"{name}: {case}, rotor {results['failed_rotor']} failed" + (" (crashed)" if rec["crashed"] else "")
+        paths.append(render_rollout(rec, out / f"{case}_{name}.{fmt}", VideoConfig(label=label),
+                                    failed_rotor=results["failed_rotor"]))
+    return paths
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -253,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.preset not in PRESETS:
             raise EvalError(f"unknown parameter preset {args.preset!r}; choose from {', '.join(sorted(PRESETS))}")
+        video_case = args.video_case or ("saddle" if "saddle" in maneuvers else maneuvers[0])
+        if args.video and video_case not in maneuvers:
+            raise EvalError(f"--video-case {video_case!r} is not one of --maneuvers ({', '.join(maneuvers)})")
         policy, source = load_policy(args.policy)
         name = Path(args.policy).stem if Path(args.policy).suffix else Path(args.policy).name
         out = Path(args.out) if args.out else Path("eval") / name
@@ -269,11 +295,21 @@ def main(argv: list[str] | None = None) -> int:
         report = write_report(results, out)
         if args.readme:
             update_readme(args.readme, out)
+        videos: list[Path] = []
+        if args.video:
+            from quadjax.render import RenderUnavailable
+
+            try:
+                videos = write_videos(results, out, video_case, args.video_format)
+            except RenderUnavailable as err:
+                print(f"warning: no video: {err}", file=sys.stderr)
     except (EvalError, PolicyFileError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(summary_table(results))
     print(f"\nreport: {report}  ({results['suite_seconds']:.1f} s)")
+    for path in videos:
+        print(f"video: {path}")
     return 0
 
 
