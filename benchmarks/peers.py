@@ -341,6 +341,20 @@ def _worker(spec: dict) -> None:
 
 
 # ============================================================================ parent side
+def _collect(name: str, log_dir: Path, returncode: int, wall_s: float, peak_rss_mb: float | None) -> dict:
+    """A trainer's result from its check records in log_dir."""
+    out = log_dir / f"{name}.jsonl"
+    rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
+    checks = [r for r in rows if r["kind"] == "check"]
+    final = next((r for r in rows if r["kind"] == "final"), {})
+    result = dict(trainer=name, returncode=returncode, wall_s=wall_s, checks=checks, final=final,
+                  peak_rss_mb=peak_rss_mb if peak_rss_mb is not None else final.get("self_maxrss_mb", 0.0),
+                  log=str(log_dir / f"{name}.log"))
+    result["passed"] = next((c for c in checks if c["passed"]), None)
+    result["best"] = min(checks, key=lambda c: (c["crashes"], c["rmse_worst"])) if checks else None
+    return result
+
+
 def run_trainer(name: str, budget_s: float, check_every_s: float, seeds: int, check_duration_s: float, tiny: bool,
                 log_dir: Path) -> dict:
     """Run one trainer in its own process; its checks, final figures and peak memory."""
@@ -364,14 +378,7 @@ def run_trainer(name: str, budget_s: float, check_every_s: float, seeds: int, ch
                 proc.kill()
             time.sleep(0.2)
     proc.returncode = os.waitstatus_to_exitcode(status)
-    rows = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
-    checks = [r for r in rows if r["kind"] == "check"]
-    final = next((r for r in rows if r["kind"] == "final"), {})
-    result = dict(trainer=name, returncode=proc.returncode, wall_s=time.perf_counter() - t, checks=checks,
-                  final=final, peak_rss_mb=usage.ru_maxrss / 1024, log=str(log_dir / f"{name}.log"))
-    passed = next((c for c in checks if c["passed"]), None)
-    result["passed"] = passed
-    result["best"] = min(checks, key=lambda c: (c["crashes"], c["rmse_worst"])) if checks else None
+    result = _collect(name, log_dir, proc.returncode, time.perf_counter() - t, usage.ru_maxrss / 1024)
     if proc.returncode != 0:
         tail = (log_dir / f"{name}.log").read_text()[-3000:]
         print(f"[{name}] exited with {proc.returncode}; log tail:\n{tail}", file=sys.stderr)
@@ -427,14 +434,13 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
         out = subprocess.run([sys.executable, __file__, "--mjx_worker", json.dumps([list(sizes), seconds])],
                              cwd=ROOT, capture_output=True, text=True, timeout=900)
         line = next((x for x in reversed(out.stdout.splitlines()) if x.startswith("MJX ")), None)
-        if line:
-            got = json.loads(line[4:])
-            res["mjx"] = {int(k): v for k, v in got.get("rates", {}).items()}
-            if "error" in got:
-                res["mjx_error"] = got["error"]
-        else:
+        got = json.loads(line[4:]) if line else {}
+        res["mjx"] = {int(k): v for k, v in got.get("rates", {}).items()}
+        if "error" in got:
+            res["mjx_error"] = got["error"]
+        elif out.returncode != 0:
             err = [x for x in out.stderr.splitlines() if "Check failed" in x or "Error" in x][-1:] or ["no output"]
-            res["mjx_error"] = f"the process exited with {out.returncode}: {err[0][-200:]}"
+            res["mjx_error"] = f"the MJX process exited with {out.returncode}: {err[0][-200:]}"
 
     # quadjax: jitted scan of the vmapped full env step (the library as users get it).
     env = QuadrotorEnv(EnvConfig())
@@ -618,6 +624,8 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
                          tp["mujoco"]))
         lines.append(row("MJX (`jax.vmap(mjx.step)` in a jitted scan)", batch=tp["mjx"]) if tp["mjx"] else
                      f"| MJX | did not run: {tp.get('mjx_error', '')} |" + " |" * rest)
+        if tp["mjx"] and tp.get("mjx_error"):
+            lines.append(f"| (MJX, the sizes left blank) | did not run: {tp['mjx_error']} |" + " |" * rest)
         lines.append(row("quadjax `QuadrotorEnv.step` (jitted scan of the vmapped step, default flags)",
                          batch=tp["quadjax"]))
         lines.append(row("quadjax `QuadrotorGymEnv.step` (Gymnasium, one Python call per step)", tp["gym"]))
@@ -626,7 +634,8 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
         big = args.sizes[-1]
         lines += ["", f"- quadjax at N = {big:,} over the NumPy reference: {tp['quadjax'][big] / tp['numpy']:,.0f}x; "
                   f"over MuJoCo `mj_step` (one model): {tp['quadjax'][big] / tp['mujoco']:,.0f}x"
-                  + (f"; over MJX at the same N: {tp['quadjax'][big] / tp['mjx'][big]:,.1f}x" if tp["mjx"] else "")
+                  + (f"; over MJX at the same N: {tp['quadjax'][big] / tp['mjx'][big]:,.1f}x"
+                     if big in tp["mjx"] else "")
                   + ".",
                   _single_vehicle_note(tp, args.sizes[0]),
                   f"- Each figure: best effort over about {args.throughput_seconds:g} s of calls after a warm-up call "
@@ -650,6 +659,8 @@ def main() -> None:
     parser.add_argument("--throughput_seconds", type=float, default=1.0)
     parser.add_argument("--no_mjx", action="store_true", help="leave MJX out of the throughput table")
     parser.add_argument("--log_dir", default=None, help="per-trainer logs and check records (default: a temp dir)")
+    parser.add_argument("--reuse_logs", action="store_true",
+                        help="report the trainers from the records in --log_dir instead of running them")
     parser.add_argument("--no_write", action="store_true", help="print only; leave RESULTS.md alone")
     parser.add_argument("--json", default=None, help="also write the raw results to this file")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -674,7 +685,9 @@ def main() -> None:
     log_dir.mkdir(parents=True, exist_ok=True)
     load0, t_start = os.getloadavg(), time.perf_counter()
     results = []
-    for name in names:
+    for name in names if args.reuse_logs else []:
+        results.append(_collect(name, log_dir, 0, 0.0, None))
+    for name in [] if args.reuse_logs else names:
         print(f"== {name}: budget {args.budget_minutes:g} min (logs in {log_dir})", flush=True)
         r = run_trainer(name, args.budget_minutes * 60, args.check_every_s, args.seeds, args.check_duration_s,
                         args.tiny, log_dir)
@@ -689,10 +702,10 @@ def main() -> None:
 
         tp["substeps"] = make_params().num_substeps
         print(json.dumps(tp, indent=1, default=str), flush=True)
-    text = _report(args, results, tp, load0, os.getloadavg(), time.perf_counter() - t_start)
-    print(text)
     if args.json:
         Path(args.json).write_text(json.dumps(dict(results=results, throughput=tp), indent=1, default=str))
+    text = _report(args, results, tp, load0, os.getloadavg(), time.perf_counter() - t_start)
+    print(text)
     if not args.no_write:
         sys.path.insert(0, str(HERE))
         from _report import write_section
