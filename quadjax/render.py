@@ -288,7 +288,7 @@ def render_frames(run: Any, config: VideoConfig = VideoConfig(), *, index: int =
 
     traj = _trajectory(run, index)
     time = traj["time"]
-    dt = float(time[1] - time[0]) if time.size > 1 else 0.01
+    dt = round(float(time[1]) - float(time[0]), 6) if time.size > 1 else 0.01  # a float32 time axis
     n = time.size
     last = n - 1
     if "active" in traj:  # rows after the episode ended (crash, landing) are frozen copies
@@ -303,7 +303,8 @@ def render_frames(run: Any, config: VideoConfig = VideoConfig(), *, index: int =
     first = max(0.0, config.start - time[0])
     if first > end:
         raise ValueError(f"start {config.start} s is after the recorded flight ({time[0] + end:.2f} s)")
-    rows = np.unique(np.round(np.arange(first, end + 1e-9, 1.0 / config.fps) / dt).astype(int).clip(0, last))
+    count = int(math.floor((end - first) * config.fps + 1e-6)) + 1
+    rows = np.unique(np.round((first + np.arange(count) / config.fps) / dt).astype(int).clip(0, last))
     if failed_rotor is None:
         fr = run.get("failed_rotor") if isinstance(run, Mapping) else getattr(run, "failed_rotor", None)
         failed_rotor = int(np.asarray(fr).ravel()[index if np.asarray(fr).size > 1 else 0]) if fr is not None else 0
