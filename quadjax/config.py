@@ -19,6 +19,7 @@ from typing import Any
 
 from quadjax.env import EnvConfig
 from quadjax.params import PRESETS as PARAM_PRESETS
+from quadjax.trajectories import TRAJECTORY_NAMES
 
 __all__ = ["TrainConfig", "load_preset", "list_presets", "DEFAULT_PRESET"]
 
@@ -125,6 +126,9 @@ class TrainConfig:
     """Chunks between evaluations; 0: never."""
     eval_envs: int = 32
     """Seeds per evaluation (deterministic policy, SPEC hover seeds and metric)."""
+    eval_trajectory: str = "hover"
+    """Goal of the evaluation flights (a SPEC maneuver or "random": unseen random
+    paths, for tracking presets); best_policy.npz is chosen by these flights."""
     eval_seconds: float = 40.0
     """Length of each evaluation flight (s); rmse over t >= 5 s, as the hover check."""
     tensorboard: bool = True
@@ -179,6 +183,7 @@ class TrainConfig:
         for f in ("num_envs", "updates_per_step", "batch_size", "buffer_size", "total_steps", "chunk_steps",
                   "checkpoint_every", "eval_envs", "episode_length"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
+        need(self.eval_trajectory in TRAJECTORY_NAMES, "eval_trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
         need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
         need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
         need(self.eval_every >= 0, "eval_every", "must be >= 0")

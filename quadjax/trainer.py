@@ -150,7 +150,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     env = QuadrotorEnv(config.env_config(), make_params(config.param_preset))
     train_env = wrap_for_training(env)
     eval_steps = int(round(config.eval_seconds / float(env.params.dt)))
-    eval_env = QuadrotorEnv(dataclasses.replace(config.env_config(eval_steps), trajectories=("hover",),
+    eval_env = QuadrotorEnv(dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
                                                 tilt_deg=(1.25, 5.0), crash_penalty_steps=None),
                             env.params)
     actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
