@@ -90,22 +90,23 @@ def test_frames_show_the_motion_and_the_goal_path(tmp_path):
 
 
 def test_a_rollout_is_rendered_to_its_end(tmp_path):
-    """A Rollout (T+1, N, ...) of the Brax env: vehicle `index`, frames stop where the episode ended."""
-    import jax
+    """A `Rollout` (arrays (T+1, N, ...)): vehicle `index`; frames stop where its episode ended."""
+    from quadjax.rollout import Rollout
 
-    from quadjax.env import EnvConfig, QuadrotorEnv
-    from quadjax.rollout import rollout, zero_policy
-
-    env = QuadrotorEnv(EnvConfig(failed_rotors=(2,), trajectories=("hover",), episode_length=200),
-                       make_params("paper"))
-    run = rollout(env, zero_policy, jax.random.PRNGKey(0), 2, 60)
-    assert np.asarray(run.quaternion).shape == (61, 2, 4)
-    frames = render.render_frames(run, render.VideoConfig(**SMALL), index=1)
-    assert len(frames) == 4  # 0, 0.2, 0.4, 0.6 s
-    frozen = {k: getattr(run, k) for k in ("time", "position", "quaternion", "goal")}
-    frozen["active"] = np.asarray(run.active)[:, 0] * (np.arange(61) <= 25)  # as if it ended at row 25
-    frozen = {k: (np.asarray(v)[:, 0] if np.asarray(v).ndim > 1 and k != "active" else v) for k, v in frozen.items()}
-    assert len(render.render_frames(frozen, render.VideoConfig(**SMALL))) == 2  # 0, 0.2 s
+    a, b = _flight(0.6), _flight(0.6)
+    b["position"] = b["position"] + np.array([0.0, 1.0, 0.0])
+    b["active"] = (np.arange(61) <= 25).astype(float)  # vehicle 1 crashed at row 25; its rows freeze
+    both = {k: np.stack([a[k], b[k]], axis=1) for k in ("position", "quaternion", "goal", "active")}
+    zeros = np.zeros((61, 2, 3))
+    run = Rollout(time=a["time"].astype(np.float32), velocity=zeros, body_rates=zeros, pwm=np.zeros((61, 2, 4)),
+                  rotor_speed=np.zeros((61, 2, 4)), wind=zeros, reward=np.zeros((61, 2)), crashed=np.zeros((61, 2)),
+                  failed_rotor=np.array([1, 3]), **both)
+    assert len(render.render_frames(run, render.VideoConfig(**SMALL), index=0)) == 4  # 0, 0.2, 0.4, 0.6 s
+    one = render.render_frames(run, render.VideoConfig(**SMALL), index=1)
+    assert len(one) == 2  # 0, 0.2 s: the episode ended at 0.25 s
+    alone = render.render_frames({k: v[:, 1] for k, v in both.items()} | {"time": a["time"]},
+                                 render.VideoConfig(**SMALL), failed_rotor=3)
+    np.testing.assert_array_equal(one, alone)  # the run's failed rotor (3) is taken from the Rollout
     path = render.render_rollout(run, tmp_path / "run.gif", render.VideoConfig(**SMALL), index=0)
     assert path.stat().st_size > 1000
 
