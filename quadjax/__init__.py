@@ -3,9 +3,13 @@
 Modules: `params` (vehicle parameters and presets), `dynamics` (pure rigid-body
 and motor model), `trajectories` (goal paths and wind), `env` (the Brax
 environment), `wrappers` (batching and fresh auto-resets), `rollout`
-(recorded batch runs), `trainer`/`train` (SAC), `export`/`inference`
-(NumPy policies), `xla_flags` (CPU compiler flags applied at import).
-The model is specified in SPEC.md.
+(recorded batch runs), `config`/`trainer`/`sac`/`train` (SAC and its CLI,
+`python -m quadjax.train`), `export`/`inference` (NumPy policies),
+`evaluation`/`eval`/`report` (the SPEC section 5 suite, `python -m quadjax.eval`),
+`baseline` (the classical relaxed-hover controller), `mjcf`/`render` (the MuJoCo
+model of the vehicle and offscreen videos, `python -m quadjax.render`),
+`gymnasium_env` (Gymnasium interface), `xla_flags` (CPU compiler flags applied
+at import). The model is specified in SPEC.md; start with `help(quadjax.env)`.
 
 The top-level names are loaded lazily, so `from quadjax.inference import
 Policy` works on a machine without JAX.

@@ -18,6 +18,36 @@ crashing never earns more than staying in the air (SPEC section 4).
 `state.info["truncation"]` is 1 on time-limit ends (bootstrap through them).
 With `episode_length=None` the env has no time limit of its own and Brax's
 `EpisodeWrapper` can impose one.
+
+Example (one vehicle; `jax.vmap` or `quadjax.wrappers.wrap_for_training` for a batch)::
+
+    import jax, jax.numpy as jnp
+    from quadjax.env import EnvConfig, QuadrotorEnv
+    env = QuadrotorEnv(EnvConfig(failed_rotors=(1,), trajectories=("saddle",), wind_range=(2.0, 2.0)))
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    state = jax.jit(env.step)(state, jnp.zeros(4))   # action 0 holds the PWMs
+    state.obs, state.reward, state.done, state.info["goal"]
+
+Action (4,) in [-1, 1]: the PWM of rotor i changes by `action_scale * a_i` (0.15)
+per 0.01 s step, clipped to [0, 1]; the failed rotor's PWM stays 0 and its action
+is ignored; the commanded rotor speed is `u * w_max`.
+
+Observation (22,) float32, SPEC section 4, computed after the step:
+`[0:3]` goal error p_goal - p (m, world NED) · `[3:12]` R(q) row-major (body FRD
+to world) · `[12:15]` velocity (m/s, world) · `[15:18]` body rates p, q, r (rad/s,
+body) · `[18:22]` PWM of rotors 1..4 (0 for the failed rotor). `observation` builds
+it from a `dynamics.QuadState`; `observation_normalization` gives the fixed scaling
+the trainer's networks use (stored in every exported policy).
+
+Reward (`reward`): -c1 tanh(c2 |e|) - sum_i |u_i,t - u_i,t-1| / c3 with c1 = 10,
+c2 = 0.2 /m, c3 = 10 (PWM units) by default (`EnvConfig.reward_*`).
+
+`state.info` (one entry per environment of a batch): `failed_rotor` (1..4, 0 for
+none), `alive` (mask (4,)), `trajectory` (`trajectories.Trajectory`), `goal` (m,
+the current p_goal), `wind_level` (V, m/s) and `wind_direction` (unit (3,)),
+`params` (the episode's `QuadParams`), `truncation`, `crashed` (0/1 floats) and
+`rng`. `state.metrics["distance"]` is |e| (m). `state.pipeline_state` is an
+`EnvState` (the rigid body and motors, the PWMs, the step counter).
 """
 
 from __future__ import annotations
@@ -220,14 +250,17 @@ class QuadrotorEnv(Env):
     # -- Brax Env interface ---------------------------------------------------
     @property
     def observation_size(self) -> int:
+        """22: the SPEC section 4 observation (see the module docstring for its layout)."""
         return OBSERVATION_SIZE
 
     @property
     def action_size(self) -> int:
+        """4: one PWM change per rotor, in [-1, 1]."""
         return ACTION_SIZE
 
     @property
     def backend(self) -> str:
+        """"quadjax": the dynamics are this package's own, not a Brax physics pipeline."""
         return "quadjax"
 
     def reset(self, rng: jax.Array) -> State:
