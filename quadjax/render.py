@@ -114,6 +114,16 @@ _INSTALL_HINT = ("Offscreen rendering needs OpenGL: on a headless Linux machine 
                  "or install OSMesa (libosmesa6) and set MUJOCO_GL=osmesa.")
 
 
+def _import_mujoco():
+    """`mujoco`, or RenderUnavailable when it cannot be imported (for example an invalid MUJOCO_GL)."""
+    try:
+        import mujoco
+    except Exception as err:  # noqa: BLE001 - RuntimeError for a bad MUJOCO_GL, ImportError, OSError
+        raise RenderUnavailable(f"MuJoCo cannot be imported for rendering ({type(err).__name__}: {err}). "
+                                + _INSTALL_HINT) from err
+    return mujoco
+
+
 def _gl_context(width: int, height: int):
     """A current offscreen OpenGL context of the chosen backend (its `free()` releases it)."""
     backend = gl_backend()
@@ -284,7 +294,7 @@ def render_frames(run: Any, config: VideoConfig = VideoConfig(), *, index: int =
     `run`: a `quadjax.rollout.Rollout` (vehicle `index`) or a mapping of one vehicle's arrays
     (time, position, quaternion, goal, active). `failed_rotor` (default: the run's) darkens
     that rotor's disk. Raises `RenderUnavailable` when no OpenGL context can be made."""
-    import mujoco
+    mujoco = _import_mujoco()
 
     traj = _trajectory(run, index)
     time = traj["time"]
