@@ -62,7 +62,8 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"error: unknown TrainConfig field(s) {unknown}")
     overrides = {k: _parse_value(fields[k], v) for k, v in overrides.items()}
-    config = load_preset(args.preset).replace(total_steps=10**9, eval_every=0, **overrides)
+    # The preset's own length (its learning-rate schedule depends on it); --max_minutes caps the clock.
+    config = load_preset(args.preset).replace(eval_every=0, **overrides)
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(config.seed))
     if config.init_from:
@@ -71,7 +72,7 @@ def main() -> None:
     check_time, chunk_times, history = 0.0, [], []
     passed_at = None
     tmp = tempfile.mkdtemp()
-    for chunk in range(10**9):
+    for chunk in range(config.num_chunks):
         t = time.perf_counter()
         state, metrics = trainer.chunk(state)
         jax.block_until_ready(metrics)
@@ -122,7 +123,8 @@ def main() -> None:
         lines.append(f"| time to pass the hover check (cold start, checks excluded) | **{passed_at[0]:.0f} s** "
                      f"({passed_at[1]} updates; worst rmse {passed_at[2]['rmse_worst']:.3f} m) |")
     else:
-        lines.append(f"| time to pass the hover check | **not within {args.max_minutes:g} min** |")
+        lines.append(f"| time to pass the hover check | **not within {min(args.max_minutes, train_clock / 60):.0f} min "
+                     f"({config.total_steps} vectorised steps)** |")
     if best:
         lines.append(f"| best check seen | {best[2]['crashes']} crashes, worst rmse {best[2]['rmse_worst']:.3f} m, "
                      f"mean {best[2]['rmse_mean']:.3f} m at {best[0]:.0f} s |")

@@ -92,6 +92,9 @@ class TrainConfig:
     """Adam learning rate of the actor."""
     critic_lr: float = 1e-3
     """Adam learning rate of the critics."""
+    lr_end_fraction: float = 1.0
+    """Actor and critic learning rates decay linearly over the run's updates to this
+    fraction of their initial values (1: constant)."""
     alpha_lr: float = 1e-3
     """Adam learning rate of log(alpha)."""
     gamma: float = 0.99
@@ -184,6 +187,7 @@ class TrainConfig:
                   "checkpoint_every", "eval_envs", "episode_length"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
         need(self.eval_trajectory in TRAJECTORY_NAMES, "eval_trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
+        need(0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction", "must be in (0, 1]")
         need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
         need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
         need(self.eval_every >= 0, "eval_every", "must be >= 0")

@@ -130,8 +130,12 @@ class Trainer:
         return state.replicated.actor_average
 
 
-def _optimizer(lr: float, clip: float | None) -> optax.GradientTransformation:
-    adam = optax.adam(lr)
+def _optimizer(lr: float, clip: float | None, end_fraction: float = 1.0,
+               decay_updates: int = 1) -> optax.GradientTransformation:
+    """Adam, with the learning rate decaying linearly to `end_fraction` of `lr`
+    over `decay_updates` updates (constant when end_fraction is 1)."""
+    schedule = lr if end_fraction == 1.0 else optax.linear_schedule(lr, lr * end_fraction, max(decay_updates, 1))
+    adam = optax.adam(schedule)
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip else adam
 
 
@@ -155,8 +159,9 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
                             env.params)
     actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
     critic = sac.Critic(hidden=config.critic_hidden)
-    actor_opt = _optimizer(config.actor_lr, config.grad_clip)
-    critic_opt = _optimizer(config.critic_lr, config.grad_clip)
+    decay_updates = max(config.total_steps - config.learning_starts, 1) * config.updates_per_step
+    actor_opt = _optimizer(config.actor_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
+    critic_opt = _optimizer(config.critic_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
     alpha_opt = optax.adam(config.alpha_lr)
     obs_mean, obs_std = observation_normalization(config.obs_error_scale, config.obs_velocity_scale)
     normalize = lambda o: (o - obs_mean) / obs_std
