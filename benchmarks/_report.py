@@ -2,35 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import re
 from pathlib import Path
 
+from quadjax._machine import machine_description  # noqa: F401  (re-exported for the scripts)
+
 RESULTS = Path(__file__).with_name("RESULTS.md")
-
-
-def machine_description() -> str:
-    """One line naming the CPU, cores, memory, JAX version and device."""
-    import jax
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        kb = int(Path("/proc/meminfo").read_text().split()[1])
-        mem = f", {kb / 2**20:.0f} GiB RAM"
-    except (OSError, ValueError, IndexError):
-        pass
-    dev = jax.devices()[0]
-    return (f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, "
-            f"JAX {jax.__version__} on {dev.platform} ({dev.device_kind})")
 
 
 def write_section(name: str, body: str) -> None:

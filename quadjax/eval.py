@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from quadjax._machine import machine_description
 from quadjax.inference import Policy, PolicyFileError
 from quadjax.trajectories import MANEUVERS
 
@@ -150,24 +151,6 @@ def _records(run, figure_cases: list[str]) -> dict[str, dict]:
     return out
 
 
-def _machine() -> str:
-    import os
-    import platform
-
-    import jax
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    dev = jax.devices()[0]
-    return f"{cpu}, {os.cpu_count()} cores; JAX {jax.__version__} on {dev.platform}"
-
-
 def run_suite(policy: Policy, *, policy_name: str = "policy", seeds: int = 100, duration_s: float = 40.0,
               maneuvers: tuple[str, ...] = MANEUVERS, wind_level: float = 2.0, sweep: bool = True,
               sweep_maneuver: str = "hover", preset: str = "paper", failed_rotor: int = 1, seed: int = 0,
@@ -194,7 +177,7 @@ def run_suite(policy: Policy, *, policy_name: str = "policy", seeds: int = 100, 
         "policy": policy_path, "policy_name": policy_name, "preset": preset, "seeds": seeds,
         "duration_s": duration_s, "wind_level": wind_level, "failed_rotor": failed_rotor, "seed": seed,
         "main_cases": main_cases, "sweep_cases": sweep_cases, "sweep_maneuver": sweep_maneuver,
-        "figure_cases": figure_cases, "total_cases": len(cases), "command": command, "machine": _machine(),
+        "figure_cases": figure_cases, "total_cases": len(cases), "command": command, "machine": machine_description(),
         "baseline_design": design, "controllers": {},
     }
     for name, ctrl in controllers.items():
