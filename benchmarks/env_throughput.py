@@ -235,7 +235,6 @@ def _worker(spec: dict) -> None:
 # ----------------------------------------------------------------------------- parent
 def _spawn(flags: tuple[str, ...], spec: dict, library: str | None = None) -> list[dict]:
     env = dict(os.environ)
-    env["QUADJAX_XLA_TUNING"] = "0"  # exactly the flags of this configuration, not quadjax's import-time ones
     env["XLA_FLAGS"] = " ".join([env.get("XLA_FLAGS", ""), *flags]).strip()
     if spec["runner"].get("devices") is None:
         env["XLA_FLAGS"] += f" --xla_force_host_platform_device_count={os.cpu_count()}"

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import shutil
 import tempfile
 import time
@@ -22,9 +23,6 @@ from pathlib import Path
 
 T0 = time.perf_counter()
 
-from quadjax.xla_flags import cpu_tuning_active  # noqa: E402  (importing quadjax applies its XLA flags)
-
-XLA_TUNED = cpu_tuning_active()
 
 import jax  # noqa: E402
 
@@ -109,7 +107,7 @@ def main() -> None:
         f"Machine: {machine_description()}",
         f"Command: `python benchmarks/train_speed.py --preset {args.preset} --max_minutes {args.max_minutes:g}"
         f" --check_every {args.check_every}" + (f" --set {' '.join(args.set)}" if args.set else "") + "`",
-        f"XLA CPU tuning (quadjax.xla_flags): {'on' if XLA_TUNED else 'off'}",
+        f"XLA_FLAGS: `{os.environ.get('XLA_FLAGS', '')}`",
         "",
         "| figure | value |",
         "|---|---|",

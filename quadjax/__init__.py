@@ -8,18 +8,13 @@ environment), `wrappers` (batching and fresh auto-resets), `rollout`
 `evaluation`/`eval`/`report` (the SPEC section 5 suite, `python -m quadjax.eval`),
 `baseline` (the classical relaxed-hover controller), `mjcf`/`render` (the MuJoCo
 model of the vehicle and offscreen videos, `python -m quadjax.render`),
-`gymnasium_env` (Gymnasium interface), `xla_flags` (CPU compiler flags applied
-at import). The model is specified in SPEC.md; start with `help(quadjax.env)`.
+`gymnasium_env` (Gymnasium interface). The model is specified in SPEC.md; start with `help(quadjax.env)`.
 
 The top-level names are loaded lazily, so `from quadjax.inference import
 Policy` works on a machine without JAX.
 """
 
 __version__ = "0.1.0"
-
-from quadjax.xla_flags import tune_cpu as _tune_cpu  # noqa: E402
-
-_tune_cpu()  # XLA CPU flags, before JAX starts (see quadjax/xla_flags.py)
 
 _LAZY = {
     "EnvConfig": "quadjax.env",

@@ -184,7 +184,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             }
             last = chunk == config.num_chunks - 1
             if config.eval_every and ((chunk + 1) % config.eval_every == 0 or last):
-                ev = jax.device_get(trainer.evaluate(rep.actor_average, jax.random.fold_in(eval_key, chunk)))
+                ev = jax.device_get(trainer.evaluate(trainer.policy_params(state), jax.random.fold_in(eval_key, chunk)))
                 row.update({k: float(v) for k, v in ev.items()})
                 if _is_better(row, best):
                     best = row
