@@ -59,6 +59,12 @@ class TrainConfig:
     """Initial body rates uniform in [-x, x] rad/s."""
     velocity_max: float = 0.125
     """Initial velocity uniform in [-x, x] m/s."""
+    pwm_noise: float = 0.0
+    """Initial PWM of each live rotor u_h + U(-x, x) (0: exactly at hover, SPEC section 4)."""
+    randomize_params: bool = False
+    """Draw the vehicle of every training episode from `quadjax.randomization.randomize_params`
+    (mass, inertia, kT, kQ x U(0.8, 1.2), motor tau x U(0.7, 1.3), k_yaw x U(0.5, 2));
+    the evaluations between chunks draw it the same way."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -112,11 +118,11 @@ class TrainConfig:
     reward_scale: float = 1.0
     """Rewards are multiplied by this before learning."""
     grad_clip: float | None = None
+    """Global gradient-norm clip; None: off."""
     actor_average: float = 0.0
     """Decay per update of the exponential moving average of the actor's weights
     that is evaluated and exported (0: off, export the latest actor). Averaging
     damps the update-to-update jitter of the deterministic policy."""
-    """Global gradient-norm clip; None: off."""
 
     # -- schedule, logging, checkpoints -----------------------------------------
     total_steps: int = 27_000
@@ -164,6 +170,7 @@ class TrainConfig:
             tilt_deg=self.tilt_deg,
             body_rate_max=self.body_rate_max,
             velocity_max=self.velocity_max,
+            pwm_noise=self.pwm_noise,
             crash_penalty_steps=self.resolved_crash_penalty_steps,
             reward_distance_scale=self.reward_distance_scale,
         )
@@ -206,6 +213,7 @@ class TrainConfig:
              "must be one or more positive widths")
         need(all(w >= 1 for w in self.critic_hidden) and len(self.critic_hidden) >= 1, "critic_hidden",
              "must be one or more positive widths")
+        need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
         need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
         self.env_config()  # EnvConfig validates the task fields

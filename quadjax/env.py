@@ -64,6 +64,7 @@ from flax import struct
 
 from quadjax import dynamics, trajectories
 from quadjax.params import QuadParams, make_params, validate_params
+from quadjax.randomization import StartDistribution
 
 __all__ = ["EnvConfig", "EnvState", "QuadrotorEnv", "OBSERVATION_SIZE", "ACTION_SIZE", "observation", "reward",
            "observation_normalization"]
@@ -98,6 +99,9 @@ class EnvConfig:
     """Initial body rates uniform in [-x, x] rad/s per axis."""
     velocity_max: float = 0.125
     """Initial velocity uniform in [-x, x] m/s per axis."""
+    pwm_noise: float = 0.0
+    """Initial PWM of each live rotor u_h + U(-x, x), its speed at the matching steady state
+    (0: SPEC section 4, all rotors exactly at hover)."""
     action_scale: float = 0.15
     """PWM change per step at |a| = 1."""
     crash_distance: float = 3.0
@@ -142,11 +146,20 @@ class EnvConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"EnvConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.pwm_noise <= 0.5:
+            raise ValueError(f"EnvConfig.pwm_noise must be in [0, 0.5], got {self.pwm_noise!r}")
         for name in ("body_rate_max", "velocity_max", "reward_distance_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.crash_penalty_steps is not None and self.crash_penalty_steps < 0:
             raise ValueError(f"EnvConfig.crash_penalty_steps must be >= 0 or None, got {self.crash_penalty_steps}")
+
+    @property
+    def start(self) -> StartDistribution:
+        """The distribution of the state at the failure that these fields describe."""
+        return StartDistribution(tilt_min_deg=self.tilt_deg[0], tilt_max_deg=self.tilt_deg[1],
+                                 body_rate_max=self.body_rate_max, velocity_max=self.velocity_max,
+                                 pwm_noise=self.pwm_noise)
 
     @property
     def worst_step_reward(self) -> float:
@@ -189,20 +202,29 @@ def _observation(error, x, pwm: jax.Array) -> jax.Array:
     return jnp.stack([jnp.asarray(v).astype(jnp.float32) for v in parts])
 
 
-def initial_perturbation(key: jax.Array, params: QuadParams, alive: jax.Array, config: EnvConfig) -> dynamics.QuadState:
-    """Hover at the origin, perturbed as SPEC section 5's seeds: a tilt of
-    U(tilt_deg) about a uniform random axis, uniform body rates and velocity."""
+def initial_perturbation(key: jax.Array, params: QuadParams, alive: jax.Array,
+                         start: StartDistribution | EnvConfig) -> tuple[dynamics.QuadState, jax.Array]:
+    """The state and PWMs (4,) at the failure: hover at the origin, perturbed as `start`
+    says (SPEC section 5 seeds by default): a tilt about a uniform random axis, uniform
+    body rates and velocity, and PWMs near hover (live rotors at the matching speed)."""
+    if isinstance(start, EnvConfig):
+        start = start.start
     k_axis, k_angle, k_rate, k_vel = jax.random.split(key, 4)
+    k_pwm = jax.random.fold_in(key, 5)  # a key of its own: the SPEC seeds stay what they were
     axis = jax.random.normal(k_axis, (3,))
     axis = axis / jnp.linalg.norm(axis)
-    lo, hi = config.tilt_deg
-    angle = jnp.deg2rad(jax.random.uniform(k_angle, (), minval=lo, maxval=hi))
+    angle = jnp.deg2rad(jax.random.uniform(k_angle, (), minval=start.tilt_min_deg, maxval=start.tilt_max_deg))
     quat = jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
-    rates = jax.random.uniform(k_rate, (3,), minval=-config.body_rate_max, maxval=config.body_rate_max)
-    vel = jax.random.uniform(k_vel, (3,), minval=-config.velocity_max, maxval=config.velocity_max)
+    rates = jax.random.uniform(k_rate, (3,), minval=-start.body_rate_max, maxval=start.body_rate_max)
+    vel = jax.random.uniform(k_vel, (3,), minval=-start.velocity_max, maxval=start.velocity_max)
     hover = dynamics.hover_state(params, alive)
     dtype = hover.position.dtype
-    return hover.replace(quaternion=quat.astype(dtype), body_rates=rates.astype(dtype), velocity=vel.astype(dtype))
+    noise = jax.random.uniform(k_pwm, (4,), minval=-start.pwm_noise, maxval=start.pwm_noise)
+    pwm = jnp.clip(params.u_hover + noise, 0.0, 1.0) * alive
+    speed = hover.rotor_speed + ((pwm - params.u_hover * alive) * params.w_max).astype(dtype)  # exactly w_h at 0 noise
+    quad = hover.replace(quaternion=quat.astype(dtype), body_rates=rates.astype(dtype), velocity=vel.astype(dtype),
+                         rotor_speed=speed)
+    return quad, pwm.astype(jnp.float32)
 
 
 ParamsRandomizer = Callable[[jax.Array, QuadParams], QuadParams]
@@ -265,22 +287,37 @@ class QuadrotorEnv(Env):
 
     def reset(self, rng: jax.Array) -> State:
         """Start an episode: draw failure, perturbation, trajectory, wind, params."""
+        return self.reset_to(rng)
+
+    def reset_to(self, rng: jax.Array, *, params: QuadParams | None = None, failed_rotor: jax.Array | None = None,
+                 trajectory_kind: jax.Array | None = None, wind_level: jax.Array | None = None,
+                 start: StartDistribution | None = None) -> State:
+        """`reset` with some of the episode's draws given instead of drawn (traced values
+        allowed, for a vmapped batch of chosen cases): the vehicle, the failed rotor (1..4, 0
+        for none), the trajectory kind (`trajectories.trajectory_index`), the wind level, the
+        distribution of the start. Every other draw uses the same key as in `reset(rng)`, so
+        seed i keeps its perturbation and wind direction whatever is fixed. The vehicle given
+        here is stepped only by an env built with `randomize_params` (it reads `info["params"]`)."""
         cfg = self.config
         keys = jax.random.split(rng, 8)
-        params = self.params if self.randomize_params is None else self.randomize_params(keys[0], self.params)
+        if params is None:
+            params = self.params if self.randomize_params is None else self.randomize_params(keys[0], self.params)
 
         # Failed rotor (1..4, 0 for none) and the working-rotor mask.
-        failed = jax.random.choice(keys[1], self._failed) if cfg.failed_rotors else jnp.asarray(0, jnp.int32)
+        if failed_rotor is None:
+            failed = jax.random.choice(keys[1], self._failed) if cfg.failed_rotors else jnp.asarray(0, jnp.int32)
+        else:
+            failed = jnp.asarray(failed_rotor, jnp.int32)
         alive = dynamics.alive_mask(failed - 1)
 
-        quad = initial_perturbation(keys[2], params, alive, cfg)
-        pwm = (params.u_hover * alive).astype(jnp.float32)
+        quad, pwm = initial_perturbation(keys[2], params, alive, cfg.start if start is None else start)
 
-        kind = jax.random.choice(keys[3], self._kinds)
+        kind = jax.random.choice(keys[3], self._kinds) if trajectory_kind is None else trajectory_kind
         random_traj = trajectories.random_waypoint_trajectory(keys[4], cfg.random_radius, cfg.random_segment_time)
-        traj = random_traj.replace(kind=kind)
+        traj = random_traj.replace(kind=jnp.asarray(kind, jnp.int32))
 
-        wind_level = jax.random.uniform(keys[5], (), minval=cfg.wind_range[0], maxval=cfg.wind_range[1])
+        if wind_level is None:
+            wind_level = jax.random.uniform(keys[5], (), minval=cfg.wind_range[0], maxval=cfg.wind_range[1])
         wind_dir = trajectories.sample_wind_direction(keys[6])
 
         goal = trajectories.goal_position(traj, 0.0)
@@ -289,7 +326,7 @@ class QuadrotorEnv(Env):
             "alive": alive,
             "failed_rotor": failed,
             "trajectory": traj,
-            "wind_level": wind_level,
+            "wind_level": jnp.asarray(wind_level, jnp.float32),
             "wind_direction": wind_dir,
             "params": params,
             "goal": goal.astype(jnp.float32),

@@ -30,8 +30,9 @@ import numpy as np
 
 from quadjax.env import EnvConfig, QuadrotorEnv
 from quadjax.params import QuadParams, make_params
+from quadjax.randomization import SPEC_START, UPSET_START, scale_params
 from quadjax.rollout import Rollout, rollout
-from quadjax.trajectories import HOLD_TIME, LAND_DEPTH, LAND_RATE, MANEUVERS, Trajectory, goal_position
+from quadjax.trajectories import HOLD_TIME, LAND_DEPTH, LAND_RATE, MANEUVERS
 
 __all__ = ["run_maneuver", "maneuver_metrics", "hover_check", "HOVER_CHECK_RMSE", "Case", "Controller",
            "numpy_controller", "jax_controller", "run_cases", "CaseRun", "summarize_seeds", "LAND_END_TIME"]
@@ -163,9 +164,18 @@ def hover_check(policy: NumpyPolicy, seeds: int = 100, threshold: float = HOVER_
 # -- Many cases at once ------------------------------------------------------------------
 
 
+_SCALES = (("mass_scale", "mass", "mass"), ("inertia_scale", "inertia", "inertia"),
+           ("k_thrust_scale", "k_thrust", "kT"), ("k_torque_scale", "k_torque", "kQ"),
+           ("motor_tau_scale", "motor_tau", "tau"), ("k_yaw_scale", "k_yaw", "kyaw"))
+"""(Case field, QuadParams field, label tag) of each parameter scale."""
+STARTS = {"spec": SPEC_START, "upset": UPSET_START}
+"""Start distributions a Case can name: SPEC section 5 seeds, or a failure mid-flight."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Case:
-    """One evaluation condition: a SPEC maneuver, a wind level and scaled vehicle parameters.
+    """One evaluation condition: a SPEC maneuver, a wind level, the failed rotor, the start
+    distribution and scaled vehicle parameters.
 
     The scales multiply the controller-independent *true* vehicle; controllers
     keep whatever model they were designed with (the robustness sweep)."""
@@ -177,31 +187,45 @@ class Case:
     inertia_scale: float = 1.0
     """Multiplies all three principal inertias."""
     k_thrust_scale: float = 1.0
+    k_torque_scale: float = 1.0
+    motor_tau_scale: float = 1.0
+    k_yaw_scale: float = 1.0
+    failed_rotor: int | None = None
+    """Rotor that fails at t = 0 (1..4); None: the one `run_cases` is given."""
+    start: str = "spec"
+    """State at the failure: "spec" (SPEC section 5 seeds) or "upset" (`randomization.UPSET_START`)."""
 
     def __post_init__(self) -> None:
         _check_maneuver(self.maneuver)
         if not (np.isfinite(self.wind_level) and self.wind_level >= 0):
             raise ValueError(f"Case.wind_level must be >= 0, got {self.wind_level}")
-        for name in ("mass_scale", "inertia_scale", "k_thrust_scale"):
+        for name, _, _ in _SCALES:
             if not getattr(self, name) > 0:
                 raise ValueError(f"Case.{name} must be > 0, got {getattr(self, name)}")
+        if self.failed_rotor is not None and self.failed_rotor not in (1, 2, 3, 4):
+            raise ValueError(f"Case.failed_rotor must be 1..4 or None, got {self.failed_rotor!r}")
+        if self.start not in STARTS:
+            raise ValueError(f"Case.start must be one of {sorted(STARTS)}, got {self.start!r}")
 
     @property
     def label(self) -> str:
-        """Short unique name, e.g. `hover`, `saddle_wind2`, `hover_mass0.8`."""
+        """Short unique name, e.g. `hover`, `saddle_wind2`, `hover_mass0.8`, `circle_xy_rotor3_upset`."""
         parts = [self.maneuver]
         if self.wind_level:
             parts.append(f"wind{self.wind_level:g}")
-        for name, tag in (("mass_scale", "mass"), ("inertia_scale", "inertia"), ("k_thrust_scale", "kT")):
+        if self.failed_rotor is not None:
+            parts.append(f"rotor{self.failed_rotor}")
+        if self.start != "spec":
+            parts.append(self.start)
+        for name, _, tag in _SCALES:
             if getattr(self, name) != 1.0:
                 parts.append(f"{tag}{getattr(self, name):g}")
         return "_".join(parts)
 
     def vehicle(self, params: QuadParams) -> QuadParams:
         """`params` with this case's scales applied."""
-        inertia = tuple(float(i) * self.inertia_scale for i in params.inertia)
-        return params.replace(mass=float(params.mass) * self.mass_scale, inertia=inertia,
-                              k_thrust=float(params.k_thrust) * self.k_thrust_scale)
+        scaled = scale_params(params, {field: getattr(self, name) for name, field, _ in _SCALES})
+        return jax.tree.map(lambda x: float(x) if np.ndim(x) == 0 else x, scaled)
 
 
 class Controller(Protocol):
@@ -305,20 +329,13 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     keys = seed_keys[np.tile(np.arange(seeds), n_cases)]
     rec_idx = jnp.asarray((np.arange(n_cases)[:, None] * seeds + np.arange(record)[None]).ravel(), jnp.int32)
 
-    # The env's own reset, drawing the vehicle of each case instead of randomising it: the
-    # start (hover speeds and PWMs of that vehicle) is exactly the env's. The vehicle is
-    # handed over at trace time (an env cannot be built inside jit: it validates its params).
-    given: dict[str, QuadParams] = {}
-    env_reset = QuadrotorEnv(config, base, randomize_params=lambda key, p: given["vehicle"])
+    rotors = jnp.asarray([c.failed_rotor or failed_rotor for c in cases], jnp.int32)[case_of]
+    starts = jax.tree.map(lambda *xs: jnp.asarray(np.asarray(xs, np.float32))[case_of],
+                          *(STARTS[c.start] for c in cases))
 
-    def reset_one(key, vehicle, kind, wind):
-        given["vehicle"] = vehicle
-        state = env_reset.reset(key)
-        old = state.info["trajectory"]
-        traj = Trajectory(kind=kind, waypoints=jnp.zeros_like(old.waypoints), segment_time=old.segment_time)
-        goal = goal_position(traj, 0.0).astype(jnp.float32)
-        info = {**state.info, "trajectory": traj, "wind_level": wind, "goal": goal}
-        return state.replace(info=info, obs=state.obs.at[0:3].set(goal - state.pipeline_state.quad.position))
+    def reset_one(key, vehicle, kind, wind, rotor, start):
+        return env.reset_to(key, params=vehicle, failed_rotor=rotor, trajectory_kind=kind, wind_level=wind,
+                            start=start)
 
     step = jax.vmap(env.step)
 
@@ -337,8 +354,8 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         return jax.tree.map(lambda a: a[rec_idx], row)
 
     @jax.jit
-    def run(keys, vehicles, kinds, winds, last_row):
-        state = jax.vmap(reset_one)(keys, vehicles, kinds, winds)
+    def run(keys, vehicles, kinds, winds, last_row, rotors, starts):
+        state = jax.vmap(reset_one)(keys, vehicles, kinds, winds, rotors, starts)
         zeros = jnp.zeros(num, jnp.float32)
         acc = {"sq": zeros, "count": zeros, "max": zeros, "yaw": zeros, "crashed": zeros, "vz": zeros,
                "horiz": zeros}
@@ -376,7 +393,7 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b], axis=0), row0, rows)
         return acc, full, state.info["failed_rotor"][rec_idx]
 
-    args = (keys, vehicles, kinds, winds, last_row)
+    args = (keys, vehicles, kinds, winds, last_row, rotors, starts)
     t_compile = time.perf_counter()
     compiled = run.lower(*args).compile()
     compile_seconds = time.perf_counter() - t_compile

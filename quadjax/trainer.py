@@ -37,6 +37,7 @@ from quadjax import sac
 from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv, observation_normalization
 from quadjax.params import make_params
+from quadjax.randomization import SPEC_START, randomize_params
 from quadjax.wrappers import wrap_for_training
 
 __all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "deterministic_action"]
@@ -151,12 +152,17 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     config.validate(num_devices=n_dev)
     mesh = Mesh(np.asarray(devices), (AXIS,))
 
-    env = QuadrotorEnv(config.env_config(), make_params(config.param_preset))
+    randomizer = randomize_params if config.randomize_params else None
+    env = QuadrotorEnv(config.env_config(), make_params(config.param_preset), randomize_params=randomizer)
     train_env = wrap_for_training(env)
     eval_steps = int(round(config.eval_seconds / float(env.params.dt)))
-    eval_env = QuadrotorEnv(dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
-                                                tilt_deg=(1.25, 5.0), crash_penalty_steps=None),
-                            env.params)
+    # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
+    spec = SPEC_START
+    eval_config = dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
+                                      tilt_deg=(spec.tilt_min_deg, spec.tilt_max_deg), body_rate_max=spec.body_rate_max,
+                                      velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise,
+                                      crash_penalty_steps=None)
+    eval_env = QuadrotorEnv(eval_config, env.params, randomize_params=randomizer)
     actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
     critic = sac.Critic(hidden=config.critic_hidden)
     decay_updates = max(config.total_steps - config.learning_starts, 1) * config.updates_per_step

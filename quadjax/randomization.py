@@ -1,0 +1,90 @@
+"""What the `robust` preset randomises: the vehicle parameters and the state at the failure.
+
+`randomize_params(key, params)` is the one place that defines the domain
+randomisation: each listed `QuadParams` field is multiplied by a factor drawn
+uniformly from its range in `PARAM_SCALE_RANGES`. `param_corners()` lists the
+corners of that box (every factor at its low or high end), which the robustness
+scenarios evaluate. `UPSET_START` is the distribution of the state at the moment
+of failure in the robust preset and the upset-recovery scenarios.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from quadjax.params import QuadParams
+
+__all__ = ["PARAM_SCALE_RANGES", "randomize_params", "scale_params", "param_corners", "StartDistribution",
+           "SPEC_START", "UPSET_START"]
+
+PARAM_SCALE_RANGES: dict[str, tuple[float, float]] = {
+    "mass": (0.8, 1.2),
+    "inertia": (0.8, 1.2),   # one factor for Ixx, Iyy and Izz together
+    "k_thrust": (0.8, 1.2),
+    "k_torque": (0.8, 1.2),
+    "motor_tau": (0.7, 1.3),
+    "k_yaw": (0.5, 2.0),
+}
+"""Scale-factor range of each randomised field (true value = nominal x factor)."""
+
+
+def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> QuadParams:
+    """`params` with the named fields multiplied by the given factors (inertia: all three axes)."""
+    changes = {}
+    for name, factor in scales.items():
+        if name not in PARAM_SCALE_RANGES:
+            raise ValueError(f"cannot scale QuadParams.{name}; scalable fields: {sorted(PARAM_SCALE_RANGES)}")
+        if name == "inertia":
+            changes[name] = tuple(jnp.asarray(i) * factor for i in params.inertia)
+        else:
+            changes[name] = jnp.asarray(getattr(params, name)) * factor
+    return params.replace(**changes)
+
+
+def randomize_params(key: jax.Array, params: QuadParams) -> QuadParams:
+    """One randomised vehicle (the robust preset's domain randomisation).
+
+    Every factor is drawn independently and uniformly:
+      mass, inertia (Ixx, Iyy, Izz scaled together), kT and kQ: U(0.8, 1.2);
+      motor time constant tau_m: U(0.7, 1.3); yaw drag k_yaw: U(0.5, 2.0).
+    Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
+    speeds of the reset follow the drawn vehicle, as its own trim would."""
+    keys = jax.random.split(key, len(PARAM_SCALE_RANGES))
+    scales = {name: jax.random.uniform(k, (), minval=lo, maxval=hi)
+              for k, (name, (lo, hi)) in zip(keys, PARAM_SCALE_RANGES.items(), strict=True)}
+    return scale_params(params, scales)
+
+
+def param_corners() -> list[dict[str, float]]:
+    """The 2^6 = 64 corners of the randomisation box, as scale dicts (low/high per field)."""
+    names = list(PARAM_SCALE_RANGES)
+    return [dict(zip(names, (PARAM_SCALE_RANGES[n][hi] for n, hi in zip(names, bits, strict=True)), strict=True))
+            for bits in itertools.product((0, 1), repeat=len(names))]
+
+
+@struct.dataclass
+class StartDistribution:
+    """The state at the moment of failure: hover at the origin, then tilted by
+    U(tilt_min_deg, tilt_max_deg) about a uniformly random axis, with body rates and
+    velocity uniform in [-max, max] per axis and each live rotor's PWM at u_h + U(-pwm_noise,
+    pwm_noise) (its speed at the matching steady state). Fields may be traced arrays, so
+    one batch can mix distributions."""
+
+    tilt_min_deg: float = 1.25
+    tilt_max_deg: float = 5.0
+    body_rate_max: float = 0.25
+    """rad/s per axis."""
+    velocity_max: float = 0.125
+    """m/s per axis."""
+    pwm_noise: float = 0.0
+
+
+SPEC_START = StartDistribution()
+"""SPEC section 5's evaluation seeds."""
+UPSET_START = StartDistribution(tilt_min_deg=0.0, tilt_max_deg=30.0, body_rate_max=2.0, velocity_max=1.0,
+                                pwm_noise=0.05)
+"""A failure in the middle of a nominal flight: up to 30 deg of tilt, 2 rad/s, 1 m/s, PWMs near hover."""
