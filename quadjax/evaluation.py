@@ -224,8 +224,7 @@ class Case:
 
     def vehicle(self, params: QuadParams) -> QuadParams:
         """`params` with this case's scales applied."""
-        scaled = scale_params(params, {field: getattr(self, name) for name, field, _ in _SCALES})
-        return jax.tree.map(lambda x: float(x) if np.ndim(x) == 0 else x, scaled)
+        return scale_params(params, {field: float(getattr(self, name)) for name, field, _ in _SCALES})
 
 
 class Controller(Protocol):

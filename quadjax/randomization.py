@@ -13,7 +13,6 @@ from __future__ import annotations
 import itertools
 
 import jax
-import jax.numpy as jnp
 from flax import struct
 
 from quadjax.params import QuadParams
@@ -39,9 +38,9 @@ def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> Qu
         if name not in PARAM_SCALE_RANGES:
             raise ValueError(f"cannot scale QuadParams.{name}; scalable fields: {sorted(PARAM_SCALE_RANGES)}")
         if name == "inertia":
-            changes[name] = tuple(jnp.asarray(i) * factor for i in params.inertia)
+            changes[name] = tuple(i * factor for i in params.inertia)
         else:
-            changes[name] = jnp.asarray(getattr(params, name)) * factor
+            changes[name] = getattr(params, name) * factor  # Python floats stay exact Python floats
     return params.replace(**changes)
 
 

@@ -1,0 +1,166 @@
+"""Robust task (issue 7): domain randomisation, failures mid-flight, chosen resets, scenarios."""
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from quadjax.config import load_preset
+from quadjax.env import EnvConfig, QuadrotorEnv
+from quadjax.evaluation import Case, numpy_controller, run_cases
+from quadjax.inference import Policy
+from quadjax.params import make_params
+from quadjax.randomization import PARAM_SCALE_RANGES, UPSET_START, param_corners, randomize_params
+from quadjax.scenarios import SCENARIOS, main, robust_targets, scenario_cases
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "policies" / "paper_hover.npz"
+
+
+def _scales(vehicles, nominal) -> dict[str, np.ndarray]:
+    out = {}
+    for name in PARAM_SCALE_RANGES:
+        got = np.stack(vehicles.inertia, -1) if name == "inertia" else np.asarray(getattr(vehicles, name))
+        ref = np.asarray(nominal.inertia) if name == "inertia" else getattr(nominal, name)
+        out[name] = got / ref
+    return out
+
+
+def test_randomize_params_stays_in_its_box_and_fills_it():
+    nominal = make_params("paper")
+    vehicles = jax.vmap(randomize_params, in_axes=(0, None))(jax.random.split(jax.random.PRNGKey(0), 2000), nominal)
+    for name, scale in _scales(vehicles, nominal).items():
+        lo, hi = PARAM_SCALE_RANGES[name]
+        if name == "inertia":  # one factor for the three axes
+            np.testing.assert_allclose(scale[:, 0], scale[:, 2], rtol=1e-6)
+            scale = scale[:, 0]
+        assert lo - 1e-6 <= scale.min() < lo + 0.05 * (hi - lo), name
+        assert hi - 0.05 * (hi - lo) < scale.max() <= hi + 1e-6, name
+    # Independent draws: mass and kT factors are not correlated.
+    s = _scales(vehicles, nominal)
+    assert abs(np.corrcoef(s["mass"], s["k_thrust"])[0, 1]) < 0.1
+    # Fields outside the box stay nominal.
+    np.testing.assert_allclose(np.asarray(vehicles.w_max), nominal.w_max, rtol=1e-7)
+    np.testing.assert_allclose(np.asarray(vehicles.arm_x), nominal.arm_x, rtol=1e-7)
+
+
+def test_param_corners_are_the_64_distinct_corners():
+    corners = param_corners()
+    assert len(corners) == 64 and len({tuple(c.values()) for c in corners}) == 64
+    for c in corners:
+        assert all(c[n] in PARAM_SCALE_RANGES[n] for n in PARAM_SCALE_RANGES)
+
+
+def test_reset_to_keeps_the_other_draws_of_reset():
+    env = QuadrotorEnv(EnvConfig(failed_rotors=(1, 2, 3, 4), trajectories=("hover", "random"), wind_range=(0, 3)))
+    key = jax.random.PRNGKey(7)
+    base, same = env.reset(key), env.reset_to(key)
+    for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(same), strict=True):
+        np.testing.assert_array_equal(a, b)
+    fixed = env.reset_to(key, failed_rotor=3, wind_level=1.5, trajectory_kind=0)
+    assert int(fixed.info["failed_rotor"]) == 3 and float(fixed.info["wind_level"]) == 1.5
+    assert fixed.pipeline_state.pwm[2] == 0 and fixed.pipeline_state.quad.rotor_speed[2] == 0
+    np.testing.assert_array_equal(fixed.pipeline_state.quad.quaternion, base.pipeline_state.quad.quaternion)
+    np.testing.assert_array_equal(fixed.info["wind_direction"], base.info["wind_direction"])
+
+
+def test_upset_start_draws_large_states_with_consistent_motors():
+    params = make_params("paper")
+    env = QuadrotorEnv(EnvConfig(failed_rotors=(2,)), params)
+    states = jax.vmap(lambda k: env.reset_to(k, start=UPSET_START))(jax.random.split(jax.random.PRNGKey(1), 500))
+    quad, pwm = states.pipeline_state.quad, np.asarray(states.pipeline_state.pwm)
+    tilt = np.degrees(2 * np.arccos(np.clip(np.abs(np.asarray(quad.quaternion)[:, 0]), 0, 1)))
+    assert 25.0 < tilt.max() <= 30.0 + 1e-3
+    assert 1.8 < np.abs(np.asarray(quad.body_rates)).max() <= 2.0
+    assert 0.9 < np.abs(np.asarray(quad.velocity)).max() <= 1.0
+    live = np.delete(pwm, 1, axis=1)
+    assert np.all(pwm[:, 1] == 0) and 0.04 < np.abs(live - float(params.u_hover)).max() <= 0.05 + 1e-6
+    np.testing.assert_allclose(np.asarray(quad.rotor_speed), pwm * params.w_max, rtol=1e-5, atol=1e-3)
+    # Without noise the start is SPEC's: all live rotors exactly at hover.
+    nominal = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 4)).pipeline_state
+    np.testing.assert_array_equal(np.asarray(nominal.pwm)[:, 0], np.float32(params.u_hover))
+
+
+def test_robust_preset_draws_what_the_issue_asks():
+    config = load_preset("robust")
+    assert config.failed_rotors == (1, 2, 3, 4) and config.wind_range == (0.0, 5.0) and config.randomize_params
+    assert config.env_config().start == UPSET_START
+    assert "random" in config.trajectories and "hover" in config.trajectories
+    from quadjax.randomization import randomize_params as fn
+
+    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=fn)
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+    assert len(np.unique(np.asarray(states.info["params"].mass))) == 64
+    assert set(np.asarray(states.info["failed_rotor"]).tolist()) == {1, 2, 3, 4}
+    with pytest.raises(ValueError, match="randomize_params"):
+        config.replace(randomize_params="yes").validate()
+
+
+def test_case_scales_rotor_and_start():
+    p = make_params("paper")
+    case = Case("hover", k_yaw_scale=2.0, motor_tau_scale=0.7, k_torque_scale=1.2, failed_rotor=3, start="upset")
+    v = case.vehicle(p)
+    assert v.k_yaw == pytest.approx(2 * p.k_yaw) and v.motor_tau == pytest.approx(0.7 * p.motor_tau)
+    assert v.k_torque == pytest.approx(1.2 * p.k_torque) and v.mass == p.mass
+    assert case.label == "hover_rotor3_upset_kQ1.2_tau0.7_kyaw2"
+    with pytest.raises(ValueError, match="failed_rotor"):
+        Case("hover", failed_rotor=5)
+    with pytest.raises(ValueError, match="start"):
+        Case("hover", start="sideways")
+
+
+def test_run_cases_flies_each_case_with_its_own_rotor_and_start():
+    policy = Policy.load(SHIPPED)
+    cases = [Case("hover", failed_rotor=2, start="upset"), Case("hover", failed_rotor=4), Case("hover")]
+    run = run_cases(numpy_controller(policy), cases, seeds=3, duration_s=0.5, record=3, failed_rotor=1)
+    assert list(run.record.failed_rotor) == [2] * 3 + [4] * 3 + [1] * 3
+    pwm0 = np.asarray(run.record.pwm)[0]
+    assert np.all(pwm0[0:3, 1] == 0) and np.all(pwm0[3:6, 3] == 0) and np.all(pwm0[6:9, 0] == 0)
+    rates0 = np.abs(np.asarray(run.record.body_rates)[0])
+    assert rates0[0:3].max() > 0.25 >= rates0[3:9].max()  # only the upset case starts beyond SPEC's rates
+
+
+def test_scenarios_cover_the_issue():
+    assert len(SCENARIOS["corners"]) == 64 and {c.failed_rotor for c in SCENARIOS["rotors"]} == {1, 2, 3, 4}
+    assert [c.wind_level for c in SCENARIOS["wind"]] == [0, 1, 2, 3, 4, 5]
+    assert all(c.start == "upset" for c in SCENARIOS["upset"])
+    assert len(scenario_cases()) == len({c.label for s in SCENARIOS.values() for c in s})
+    with pytest.raises(ValueError, match="unknown scenario"):
+        scenario_cases(["paper", "loops"])
+
+
+def _fake_results(crash_case: str | None = None, rmse: float = 0.05, ratio: float = 1.1) -> dict:
+    names = ("rotors", "upset", "wind", "corners", "paper")
+    results = {"scenarios": {n: [c.label for c in SCENARIOS[n]] for n in names}, "controllers": {}}
+    for ctrl, scale in (("robust", ratio), ("paper", 1.0)):
+        metrics = {}
+        for c in scenario_cases(names):
+            metrics[c.label] = {"crashes": int(c.label == crash_case and ctrl == "robust"), "rmse_worst": rmse,
+                                "rmse_mean": 0.1 * scale}
+        results["controllers"][ctrl] = {"metrics": metrics}
+    return results
+
+
+def test_robust_targets_pass_and_fail_on_the_right_figures():
+    ok = robust_targets(_fake_results(), "robust", "paper")
+    assert len(ok) == 6 and all(t["passed"] for t in ok)
+    failed = {t["criterion"]: t for t in robust_targets(_fake_results("saddle_wind5_rotor1", 0.12, 1.3), "robust",
+                                                           "paper") if not t["passed"]}
+    assert len(failed) == 4  # hover rmse (rotors, corners), the wind crash, the paper ratio
+    assert any("saddle_wind5_rotor1" in t["figure"] for t in failed.values())
+    assert any("1.30" in t["figure"] for t in failed.values())
+
+
+def test_scenarios_cli_plumbing(tmp_path, capsys):
+    out = tmp_path / "report"
+    rc = main(["--policy", f"shipped={SHIPPED}", "--scenarios", "rotors,upset", "--seeds", "2", "--duration", "5.5",
+               "--no-baseline", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    summary = json.loads((out / "scenarios.json").read_text())
+    assert len(summary["controllers"]["shipped"]["metrics"]) == 12
+    report = (out / "scenarios.md").read_text()
+    assert "hover_rotor3_upset" in report and "no crash in upset recovery" in report
+    assert main(["--policy", str(SHIPPED), "--scenarios", "loops"]) == 2
+    assert "unknown scenario" in capsys.readouterr().err
