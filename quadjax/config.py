@@ -124,6 +124,27 @@ class TrainConfig:
     that is evaluated and exported (0: off, export the latest actor). Averaging
     damps the update-to-update jitter of the deterministic policy."""
 
+    # -- refinement through the differentiable simulator (quadjax.refine) ---------
+    refine_iterations: int = 0
+    """Gradient steps of the refinement after SAC (0: none). Starts from the best
+    evaluated actor and writes refined_policy.npz (the best of its evaluations)."""
+    refine_envs: int = 128
+    """Vehicles flown in parallel per refinement step."""
+    refine_horizon: int = 100
+    """Steps (0.01 s each) back-propagated through per refinement step."""
+    refine_episode_length: int = 2000
+    """Episode length (steps) of the refinement flights (they continue across steps)."""
+    refine_lr: float = 1e-4
+    """Adam learning rate of the refinement."""
+    refine_grad_clip: float = 1.0
+    """Global gradient-norm clip of the refinement."""
+    refine_smoothness: float = 1.0
+    """Weight (m^2 per PWM^2) of the squared PWM change per step in the refinement loss."""
+    refine_chunk: int = 25
+    """Refinement steps per jitted call."""
+    refine_eval_every: int = 4
+    """Refinement chunks between evaluations (the same seeds each time)."""
+
     # -- schedule, logging, checkpoints -----------------------------------------
     total_steps: int = 27_000
     """Vectorised env steps in the run (env transitions = this * num_envs)."""
@@ -191,12 +212,15 @@ class TrainConfig:
 
         need(self.param_preset in PARAM_PRESETS, "param_preset", f"must be one of {sorted(PARAM_PRESETS)}")
         for f in ("num_envs", "updates_per_step", "batch_size", "buffer_size", "total_steps", "chunk_steps",
-                  "checkpoint_every", "eval_envs", "episode_length"):
+                  "checkpoint_every", "eval_envs", "episode_length", "refine_envs", "refine_horizon",
+                  "refine_episode_length", "refine_chunk", "refine_eval_every"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
         need(self.eval_trajectory in TRAJECTORY_NAMES, "eval_trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
         need(0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction", "must be in (0, 1]")
         need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
         need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
+        need(isinstance(self.refine_iterations, int) and self.refine_iterations >= 0, "refine_iterations",
+             "must be an integer >= 0")
         need(self.eval_every >= 0, "eval_every", "must be >= 0")
         need(self.buffer_size % self.num_envs == 0, "buffer_size", f"must be a multiple of num_envs ({self.num_envs})")
         need(self.buffer_size >= self.num_envs * 2, "buffer_size", "must hold at least two env steps")
@@ -204,7 +228,7 @@ class TrainConfig:
         need(self.batch_size % num_devices == 0, "batch_size", f"must be divisible by the {num_devices} devices")
         need(self.eval_envs % num_devices == 0, "eval_envs", f"must be divisible by the {num_devices} devices")
         for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
-                  "obs_velocity_scale", "reward_distance_scale"):
+                  "obs_velocity_scale", "reward_distance_scale", "refine_lr", "refine_grad_clip"):
             need(math.isfinite(getattr(self, f)) and getattr(self, f) > 0, f, "must be finite and > 0")
         need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
         need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")
@@ -214,6 +238,8 @@ class TrainConfig:
         need(all(w >= 1 for w in self.critic_hidden) and len(self.critic_hidden) >= 1, "critic_hidden",
              "must be one or more positive widths")
         need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
+        need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
+             "must be finite and >= 0")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
         need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
         self.env_config()  # EnvConfig validates the task fields

@@ -94,9 +94,11 @@ def _is_better(row: dict, best: dict | None) -> bool:
     return best is None or worst < float(best["eval_rmse_worst"])
 
 
-def _export(trainer, state, path: Path, extra: dict) -> None:
+def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -> None:
+    """Export the policy of `state` (or the given actor parameters) with the run's metadata."""
     params = trainer.env.params
-    export_policy(path, trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
+    actor_params = trainer.policy_params(state) if actor_params is None else actor_params
+    export_policy(path, actor_params, trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=float(params.w_max),
                   u_hover=float(params.u_hover), preset=trainer.config.param_preset,
                   metadata={"train_preset": trainer.config.name, "seed": trainer.config.seed, **extra})
@@ -207,6 +209,13 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 if config.policy_snapshots:
                     _export(trainer, state, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
                 plot_training_curves(csv_path, run_dir / "training_curves.png")
+        if bar is not None:
+            bar.close()
+            bar = None
+        if end_chunk == config.num_chunks and config.refine_iterations > 0:
+            best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
+            refine_run(trainer, run_dir, trainer.policy_params(state) if best_actor is None else best_actor,
+                       progress=progress)
     except KeyboardInterrupt:
         print(f"\ninterrupted; resume with: python -m quadjax.train --resume {run_dir}", file=sys.stderr)
         raise
@@ -216,6 +225,80 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
         if tb is not None:
             tb.close()
     return run_dir
+
+
+REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "pwm_change", *EVAL_FIELDS]
+
+
+def _best_actor(run_dir: Path, trainer, state) -> Any:
+    """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
+    from flax import serialization
+
+    saved = serialization.msgpack_restore((run_dir / "best_networks.msgpack").read_bytes())["state"]["replicated"]
+    template = jax.device_get(trainer.policy_params(state))
+    field = "actor_average" if "actor_average" in saved else "actor"
+    return serialization.from_state_dict(template, saved[field])
+
+
+def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
+               iterations: int | None = None) -> Path:
+    """Refine `actor_params` through the simulator (`quadjax.refine`), evaluating every
+    `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
+    `refined_policy.npz` (the best evaluation, the starting policy included). Returns its path."""
+    from quadjax.refine import make_refiner
+    from quadjax.trainer import deterministic_action
+
+    config = trainer.config
+    iterations = config.refine_iterations if iterations is None else iterations
+    policy = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
+    init, chunk = make_refiner(config, trainer.env, policy)
+    eval_key = jax.random.PRNGKey(config.seed + 2_000_003)  # the same seeds for every evaluation
+    csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
+
+    def evaluate(params) -> dict:
+        return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+
+    t0 = time.perf_counter()
+    best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
+    best_params, rows = actor_params, [best]
+    state = init(actor_params, jax.random.PRNGKey(config.seed + 3_000_017))
+    n_chunks = math.ceil(iterations / config.refine_chunk)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n_chunks * config.refine_chunk, unit="it", dynamic_ncols=True, desc=f"{config.name} refine")
+    try:
+        for c in range(n_chunks):
+            state, metrics = chunk(state)
+            row: dict[str, Any] = {"iteration": int(state.iterations), **{k: float(v) for k, v in
+                                                                           jax.device_get(metrics).items()}}
+            if not math.isfinite(row["loss"]):
+                raise TrainingDiverged(f"refinement loss became {row['loss']} at iteration {row['iteration']}; "
+                                       f"the policies written before are kept")
+            if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
+                row.update(evaluate(state.actor))
+                if _is_better(row, best if math.isfinite(best["eval_rmse_worst"]) else None):
+                    best, best_params = row, jax.device_get(state.actor)
+            row["wall_time_s"] = round(time.perf_counter() - t0, 3)
+            rows.append(row)
+            if bar is not None:
+                bar.update(config.refine_chunk)
+                bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",
+                                best=f"{best['eval_rmse_worst']:.3f}m")
+    finally:
+        if bar is not None:
+            bar.close()
+        with csv_path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=REFINE_FIELDS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
+    if not _is_better(best, None):
+        best_params = jax.device_get(state.actor)  # no crash-free evaluation: the last refined actor
+        print(f"warning: no crash-free evaluation during refinement; {out} holds the last iterate",
+              file=sys.stderr)
+    _export(trainer, None, out, {"refine_iterations": int(best["iteration"]),
+                                 **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
+    return out
 
 
 def _parse_value(field: dataclasses.Field, text: str) -> Any:
@@ -298,6 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run directory: {run_dir}\npolicy: {run_dir / 'policy.npz'}")
     if (run_dir / "best_policy.npz").exists():
         print(f"best evaluated policy: {run_dir / 'best_policy.npz'}")
+    if (run_dir / "refined_policy.npz").exists():
+        print(f"refined policy (the one to fly): {run_dir / 'refined_policy.npz'}")
     return 0
 
 

@@ -1,0 +1,202 @@
+"""Refine a trained policy by gradient descent through the differentiable simulator.
+
+SAC's deterministic policy is an integrator on the PWMs (the action is a PWM
+increment), and it comes to rest wherever its output crosses zero: a few
+centimetres off the goal, the same offset for every seed. The simulator is pure
+JAX, so the closed loop (vehicle + policy) is differentiable, and the error itself
+can be descended: each iteration flies a batch of vehicles for `refine_horizon`
+steps with the deterministic policy and takes an Adam step on
+
+    mean over steps and vehicles of  |p_goal - p|^2 + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
+
+(m^2; the second term keeps the PWMs from chattering), back-propagated through the
+dynamics of the window (truncated backpropagation through time). The flights go on
+from one window to the next and restart with fresh draws when they end, so the
+windows cover the whole episode: the transient after the failure and the long hover.
+The task is the training config's own (rotors, goals, wind, start states, vehicle
+randomisation), with `refine_episode_length`-step episodes.
+
+Only the actor's weights change; the exported policy has the same format.
+`make_refiner` builds the jitted step (`refine_chunk` iterations in one `lax.scan`).
+`train.py` runs it after SAC when `refine_iterations > 0`; `python -m quadjax.refine`
+refines an existing run or policy file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from quadjax.config import TrainConfig
+from quadjax.env import QuadrotorEnv
+from quadjax.wrappers import wrap_for_training
+
+__all__ = ["RefineState", "make_refiner", "refine_env"]
+
+
+@struct.dataclass
+class RefineState:
+    actor: Any
+    """Actor parameters (flax `sac.Actor`), the policy being refined."""
+    opt_state: Any
+    env_state: Any
+    """The batch of flights, continued from one window to the next."""
+    iterations: jax.Array
+
+
+def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
+    """The training task with `refine_episode_length`-step episodes, vmapped and auto-resetting."""
+    env_config = config.env_config(config.refine_episode_length)
+    return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
+
+
+def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]
+                 ) -> tuple[Callable[[Any, jax.Array], RefineState], Callable[[RefineState], tuple[RefineState, dict]]]:
+    """(init(actor_params, key) -> RefineState, chunk(state) -> (state, metrics)), both jitted.
+
+    `policy(actor_params, raw_obs) -> action` is the deterministic, exported behaviour
+    (`trainer.deterministic_action`). `chunk` runs `refine_chunk` iterations and returns
+    their mean loss, squared error and |PWM change| per step."""
+    env = refine_env(config, base)
+    optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
+    weight = config.refine_smoothness
+
+    def window(actor_params, env_state):
+        def body(state, _):
+            new = env.step(state, policy(actor_params, state.obs))
+            error = new.pipeline_state.quad.position - new.info["goal"]
+            du = new.pipeline_state.pwm - state.pipeline_state.pwm
+            live = 1.0 - new.done  # the step that ends an episode (and restarts it) is left out
+            sq = jnp.sum(error * error, axis=-1) * live
+            smooth = jnp.sum(du * du, axis=-1) * live
+            return new, (sq, smooth, jnp.sum(jnp.abs(du), axis=-1) * live)
+
+        final, (sq, smooth, du_abs) = jax.lax.scan(body, env_state, None, length=config.refine_horizon)
+        loss = jnp.mean(sq + weight * smooth)
+        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs))
+
+    def one(state: RefineState, _):
+        (loss, (env_state, sq, du)), grads = jax.value_and_grad(window, has_aux=True)(state.actor, state.env_state)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.actor)
+        new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
+                          iterations=state.iterations + 1)
+        return new, {"loss": loss, "squared_error": sq, "pwm_change": du}
+
+    def init(actor_params, key: jax.Array) -> RefineState:
+        env_state = env.reset(jax.random.split(key, config.refine_envs))
+        return RefineState(actor=actor_params, opt_state=optimizer.init(actor_params), env_state=env_state,
+                           iterations=jnp.zeros((), jnp.int32))
+
+    def chunk(state: RefineState) -> tuple[RefineState, dict]:
+        state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    return jax.jit(init), jax.jit(chunk, donate_argnums=0)
+
+
+def actor_params_from_policy(policy: Any, init_log_std: float = -1.5) -> dict:
+    """Flax `sac.Actor` parameters holding an exported policy's layers (its log-std head,
+    which the export drops, set to the initial constant)."""
+    import numpy as np
+
+    layers = list(zip(policy.weights, policy.biases, strict=True))
+    params = {f"Dense_{i}": {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)} for i, (w, b) in enumerate(layers[:-1])}
+    w, b = layers[-1]
+    params["mean"] = {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}
+    params["log_std"] = {"kernel": jnp.zeros_like(w), "bias": jnp.full(b.shape, init_log_std, np.float32)}
+    return {"params": params}
+
+
+def _start(args) -> tuple[TrainConfig, Any, str]:
+    """(task config, starting actor parameters or a Policy, description) from --policy."""
+    from pathlib import Path
+
+    from quadjax.config import load_preset
+    from quadjax.inference import Policy
+
+    path = Path(args.policy)
+    if path.is_dir():
+        if not (path / "config.json").is_file():
+            raise ValueError(f"{path} is not a training run directory (no config.json)")
+        config = TrainConfig.load(path / "config.json")
+        if (path / "best_networks.msgpack").is_file():
+            return config, path / "best_networks.msgpack", f"{path} (best evaluated actor)"
+        return config, Policy.load(path / "policy.npz"), f"{path / 'policy.npz'}"
+    policy = Policy.load(path)
+    preset = args.preset or str(policy.metadata.get("meta_train_preset", "")) or None
+    if preset is None:
+        raise ValueError(f"{path} does not say which preset trained it: pass --preset")
+    return load_preset(preset), policy, str(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m quadjax.refine`: refine a run's best actor or an exported policy on its task."""
+    import argparse
+    import shlex
+    import sys
+    import time
+    from pathlib import Path
+
+    import numpy as np
+    from flax import serialization
+
+    from quadjax.inference import Policy, PolicyFileError
+    from quadjax.train import TrainingDiverged, refine_run
+    from quadjax.trainer import make_trainer
+
+    parser = argparse.ArgumentParser(prog="python -m quadjax.refine", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--policy", required=True, help="training run directory, or an exported policy (.npz)")
+    parser.add_argument("--preset", help="task to refine on (default: the run's config, or the preset that "
+                        "trained the .npz, from its metadata)")
+    parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine_iterations, "
+                        "or 600 where that is 0)")
+    parser.add_argument("--out", help="output directory for refine.csv and refined_policy.npz "
+                        "(default: the run directory, or runs/refine-NAME-TIME)")
+    parser.add_argument("--no_progress", action="store_true")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(argv)
+    try:
+        config, start, source = _start(args)
+        iterations = args.iterations or config.refine_iterations or 600
+        if iterations < 1:
+            raise ValueError(f"--iterations must be >= 1, got {iterations}")
+        if isinstance(start, Policy):
+            widths = tuple(int(w.shape[1]) for w in start.weights[:-1])
+            config = config.replace(actor_hidden=widths)
+        config = config.replace(refine_iterations=iterations)
+        trainer = make_trainer(config)
+        if isinstance(start, Policy):
+            for name, got, want in (("obs_mean", start.obs_mean, trainer.obs_mean),
+                                    ("obs_std", start.obs_std, trainer.obs_std)):
+                if not np.allclose(got, np.asarray(want)):
+                    raise ValueError(f"the policy's {name} differs from the task config's observation scaling")
+            actor = actor_params_from_policy(start, config.init_log_std)
+        else:
+            saved = serialization.msgpack_restore(Path(start).read_bytes())["state"]["replicated"]
+            actor = jax.tree.map(jnp.asarray, saved["actor_average"] if "actor_average" in saved else saved["actor"])
+        if args.out:
+            out = Path(args.out)
+        elif Path(args.policy).is_dir():
+            out = Path(args.policy)
+        else:
+            out = Path(config.run_root) / f"refine-{Path(args.policy).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+        out.mkdir(parents=True, exist_ok=True)
+        print(f"refining {source} on preset {config.name!r} for {iterations} steps "
+              f"(python -m quadjax.refine {' '.join(shlex.quote(a) for a in argv)})")
+        path = refine_run(trainer, out, actor, progress=not args.no_progress)
+    except (ValueError, PolicyFileError, TrainingDiverged, KeyError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"refined policy: {path}\nlog: {out / 'refine.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
