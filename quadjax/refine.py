@@ -25,7 +25,7 @@ refines an existing run or policy file.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,7 +36,7 @@ from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv
 from quadjax.wrappers import wrap_for_training
 
-__all__ = ["RefineState", "make_refiner", "refine_env"]
+__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "actor_params_from_policy", "main"]
 
 
 @struct.dataclass
@@ -55,13 +55,20 @@ def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
     return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
 
 
-def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]
-                 ) -> tuple[Callable[[Any, jax.Array], RefineState], Callable[[RefineState], tuple[RefineState, dict]]]:
-    """(init(actor_params, key) -> RefineState, chunk(state) -> (state, metrics)), both jitted.
+class Refiner(NamedTuple):
+    """The jitted pieces of the refinement (see `make_refiner`)."""
 
-    `policy(actor_params, raw_obs) -> action` is the deterministic, exported behaviour
-    (`trainer.deterministic_action`). `chunk` runs `refine_chunk` iterations and returns
-    their mean loss, squared error and |PWM change| per step."""
+    init: Callable[[Any, jax.Array], RefineState]
+    chunk: Callable[[RefineState], tuple[RefineState, dict]]
+    loss_and_grad: Callable[[Any, Any], tuple[jax.Array, Any]]
+
+
+def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]) -> Refiner:
+    """`init(actor_params, key) -> RefineState`; `chunk(state) -> (state, metrics)`, which runs
+    `refine_chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
+    change| per step; `loss_and_grad(actor_params, env_state)`: one window's loss and its
+    gradient. All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
+    exported behaviour (`trainer.deterministic_action`)."""
     env = refine_env(config, base)
     optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
     weight = config.refine_smoothness
@@ -96,7 +103,11 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    return jax.jit(init), jax.jit(chunk, donate_argnums=0)
+    def loss_and_grad(actor_params, env_state):
+        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state)
+        return loss, grads
+
+    return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad))
 
 
 def actor_params_from_policy(policy: Any, init_log_std: float = -1.5) -> dict:
@@ -127,6 +138,10 @@ def _start(args) -> tuple[TrainConfig, Any, str]:
         if (path / "best_networks.msgpack").is_file():
             return config, path / "best_networks.msgpack", f"{path} (best evaluated actor)"
         return config, Policy.load(path / "policy.npz"), f"{path / 'policy.npz'}"
+    if path.suffix == ".msgpack":  # a checkpoint or networks file (save_networks)
+        if not args.preset:
+            raise ValueError(f"{path}: pass --preset, the task these networks were trained on")
+        return load_preset(args.preset), path, f"{path} (actor)"
     policy = Policy.load(path)
     preset = args.preset or str(policy.metadata.get("meta_train_preset", "")) or None
     if preset is None:
@@ -150,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     from quadjax.trainer import make_trainer
 
     parser = argparse.ArgumentParser(prog="python -m quadjax.refine", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--policy", required=True, help="training run directory, or an exported policy (.npz)")
+    parser.add_argument("--policy", required=True, help="training run directory, an exported policy (.npz), or a "
+                        "checkpoint or networks file (.msgpack, with --preset)")
     parser.add_argument("--preset", help="task to refine on (default: the run's config, or the preset that "
                         "trained the .npz, from its metadata)")
     parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine_iterations, "

@@ -251,7 +251,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     config = trainer.config
     iterations = config.refine_iterations if iterations is None else iterations
     policy = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
-    init, chunk = make_refiner(config, trainer.env, policy)
+    refiner = make_refiner(config, trainer.env, policy)
     eval_key = jax.random.PRNGKey(config.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
 
@@ -261,7 +261,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
     best_params, rows = actor_params, [best]
-    state = init(actor_params, jax.random.PRNGKey(config.seed + 3_000_017))
+    state = refiner.init(actor_params, jax.random.PRNGKey(config.seed + 3_000_017))
     n_chunks = math.ceil(iterations / config.refine_chunk)
     bar = None
     if progress:
@@ -269,7 +269,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
         bar = tqdm(total=n_chunks * config.refine_chunk, unit="it", dynamic_ncols=True, desc=f"{config.name} refine")
     try:
         for c in range(n_chunks):
-            state, metrics = chunk(state)
+            state, metrics = refiner.chunk(state)
             row: dict[str, Any] = {"iteration": int(state.iterations), **{k: float(v) for k, v in
                                                                            jax.device_get(metrics).items()}}
             if not math.isfinite(row["loss"]):

@@ -1,0 +1,71 @@
+"""Refinement through the differentiable simulator (quadjax.refine)."""
+
+import csv
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from test_train import tiny_config
+
+from quadjax.config import load_preset
+from quadjax.inference import Policy
+from quadjax.refine import actor_params_from_policy, main, make_refiner
+from quadjax.train import train
+from quadjax.trainer import deterministic_action, make_trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "policies" / "paper_hover.npz"
+
+
+def _setup(**changes):
+    config = load_preset("paper_hover").replace(refine_envs=8, refine_horizon=20, refine_chunk=2, **changes)
+    trainer = make_trainer(config)
+    policy = Policy.load(SHIPPED)
+    actor = actor_params_from_policy(policy, config.init_log_std)
+    act = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
+    return config, trainer, policy, actor, act
+
+
+def test_an_exported_policy_becomes_actor_parameters_with_the_same_actions():
+    _, _, policy, actor, act = _setup()
+    obs = np.random.default_rng(0).normal(size=(16, 22)).astype(np.float32) * 0.3
+    obs[:, 18:22] = 0.55
+    np.testing.assert_allclose(np.asarray(act(actor, jnp.asarray(obs))), policy(obs), atol=1e-5)
+
+
+def test_the_refinement_gradient_descends_its_loss():
+    config, trainer, _, actor, act = _setup()
+    refiner = make_refiner(config, trainer.env, act)
+    state = refiner.init(actor, jax.random.PRNGKey(0))
+    loss, grads = refiner.loss_and_grad(actor, state.env_state)
+    norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
+    assert float(norm) > 0
+    stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
+    worse = jax.tree.map(lambda p, g: p + 1e-3 * g / norm, actor, grads)
+    lower, higher = refiner.loss_and_grad(stepped, state.env_state)[0], refiner.loss_and_grad(worse, state.env_state)[0]
+    assert float(lower) < float(loss) < float(higher)
+
+
+def test_training_with_refinement_writes_the_refined_policy(tmp_path):
+    config = tiny_config(total_steps=40, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
+                         refine_horizon=5)
+    run = train(config, run_dir=tmp_path / "run", progress=False)
+    with (run / "refine.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [0, 2, 4]
+    assert all(r["eval_rmse_worst"] != "" for r in rows)
+    assert all(np.isfinite(float(r["loss"])) and float(r["pwm_change"]) > 0 for r in rows[1:])
+    refined = Policy.load(run / "refined_policy.npz")
+    assert int(refined.metadata["meta_refine_iterations"]) in (0, 2, 4)
+    assert [w.shape for w in refined.weights] == [w.shape for w in Policy.load(run / "policy.npz").weights]
+
+
+def test_refine_cli_names_bad_inputs(tmp_path, capsys):
+    assert main(["--policy", str(ROOT / "policies" / "tracking.networks.msgpack")]) == 2
+    assert "pass --preset" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["--policy", str(tmp_path / "empty")]) == 2
+    assert "not a training run" in capsys.readouterr().err
+    assert main(["--policy", str(tmp_path / "missing.npz"), "--preset", "paper_hover"]) == 2
+    assert "missing.npz" in capsys.readouterr().err
