@@ -138,6 +138,8 @@ class TrainConfig:
     """Adam learning rate of the refinement."""
     refine_grad_clip: float = 1.0
     """Global gradient-norm clip of the refinement."""
+    refine_huber: float = 0.25
+    """Goal error (m) beyond which the refinement loss grows linearly instead of quadratically."""
     refine_smoothness: float = 1.0
     """Weight (m^2 per PWM^2) of the squared PWM change per step in the refinement loss."""
     refine_chunk: int = 25
@@ -228,7 +230,7 @@ class TrainConfig:
         need(self.batch_size % num_devices == 0, "batch_size", f"must be divisible by the {num_devices} devices")
         need(self.eval_envs % num_devices == 0, "eval_envs", f"must be divisible by the {num_devices} devices")
         for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
-                  "obs_velocity_scale", "reward_distance_scale", "refine_lr", "refine_grad_clip"):
+                  "obs_velocity_scale", "reward_distance_scale", "refine_lr", "refine_grad_clip", "refine_huber"):
             need(math.isfinite(getattr(self, f)) and getattr(self, f) > 0, f, "must be finite and > 0")
         need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
         need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")

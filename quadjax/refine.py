@@ -7,9 +7,10 @@ JAX, so the closed loop (vehicle + policy) is differentiable, and the error itse
 can be descended: each iteration flies a batch of vehicles for `refine_horizon`
 steps with the deterministic policy and takes an Adam step on
 
-    mean over steps and vehicles of  |p_goal - p|^2 + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
+    mean over steps and vehicles of  huber(|p_goal - p|) + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
 
-(m^2; the second term keeps the PWMs from chattering), back-propagated through the
+(m^2; huber is the square up to `refine_huber` m and linear beyond; the second term
+keeps the PWMs from chattering), back-propagated through the
 dynamics of the window (truncated backpropagation through time). The flights go on
 from one window to the next and restart with fresh draws when they end, so the
 windows cover the whole episode: the transient after the failure and the long hover.
@@ -24,6 +25,7 @@ refines an existing run or policy file.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -47,6 +49,12 @@ class RefineState:
     env_state: Any
     """The batch of flights, continued from one window to the next."""
     iterations: jax.Array
+
+
+def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
+    """dist^2 up to `delta`, then growing linearly (2 delta dist - delta^2): far-off vehicles
+    (transients, sharp turns of a path) pull on the policy no harder than one at `delta`."""
+    return jnp.where(dist <= delta, dist * dist, 2.0 * delta * dist - delta * delta)
 
 
 def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
@@ -79,7 +87,8 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
             error = new.pipeline_state.quad.position - new.info["goal"]
             du = new.pipeline_state.pwm - state.pipeline_state.pwm
             live = 1.0 - new.done  # the step that ends an episode (and restarts it) is left out
-            sq = jnp.sum(error * error, axis=-1) * live
+            dist = jnp.sqrt(jnp.sum(error * error, axis=-1) + 1e-12)
+            sq = _huber_squared(dist, config.refine_huber) * live
             smooth = jnp.sum(du * du, axis=-1) * live
             return new, (sq, smooth, jnp.sum(jnp.abs(du), axis=-1) * live)
 
@@ -149,6 +158,20 @@ def _start(args) -> tuple[TrainConfig, Any, str]:
     return load_preset(preset), policy, str(path)
 
 
+def _overrides(items: list[str]) -> dict[str, Any]:
+    """FIELD=VALUE strings as TrainConfig values (parsed as the training CLI does)."""
+    from quadjax.train import _parse_value
+
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"--set expects FIELD=VALUE with a TrainConfig field, got {item!r}")
+        out[name] = _parse_value(fields[name], value)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m quadjax.refine`: refine a run's best actor or an exported policy on its task."""
     import argparse
@@ -173,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
                         "or 600 where that is 0)")
     parser.add_argument("--out", help="output directory for refine.csv and refined_policy.npz "
                         "(default: the run directory, or runs/refine-NAME-TIME)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                        help="TrainConfig overrides, e.g. --set refine_lr=3e-5 refine_huber=0.1")
     parser.add_argument("--no_progress", action="store_true")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
@@ -184,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(start, Policy):
             widths = tuple(int(w.shape[1]) for w in start.weights[:-1])
             config = config.replace(actor_hidden=widths)
-        config = config.replace(refine_iterations=iterations)
+        config = config.replace(refine_iterations=iterations, **_overrides(args.set))
+        config.validate()
         trainer = make_trainer(config)
         if isinstance(start, Policy):
             for name, got, want in (("obs_mean", start.obs_mean, trainer.obs_mean),

@@ -244,7 +244,8 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                iterations: int | None = None) -> Path:
     """Refine `actor_params` through the simulator (`quadjax.refine`), evaluating every
     `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
-    `refined_policy.npz` (the best evaluation, the starting policy included). Returns its path."""
+    `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
+    the starting policy included, so refining never exports a worse-evaluated policy. Returns its path."""
     from quadjax.refine import make_refiner
     from quadjax.trainer import deterministic_action
 
@@ -257,6 +258,9 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
 
     def evaluate(params) -> dict:
         return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+
+    def rank(row: dict) -> tuple[float, float, float]:  # fewest crashes, then lowest worst rmse, then return
+        return (row["eval_crashes"], row["eval_rmse_worst"], -row["eval_return"])
 
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
@@ -277,7 +281,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                                        f"the policies written before are kept")
             if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
                 row.update(evaluate(state.actor))
-                if _is_better(row, best if math.isfinite(best["eval_rmse_worst"]) else None):
+                if rank(row) < rank(best):
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)
@@ -292,10 +296,9 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
             writer = csv.DictWriter(f, fieldnames=REFINE_FIELDS, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(rows)
-    if not _is_better(best, None):
-        best_params = jax.device_get(state.actor)  # no crash-free evaluation: the last refined actor
-        print(f"warning: no crash-free evaluation during refinement; {out} holds the last iterate",
-              file=sys.stderr)
+    if best["eval_crashes"] > 0:
+        print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
+              f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
     _export(trainer, None, out, {"refine_iterations": int(best["iteration"]),
                                  **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
     return out
