@@ -6,8 +6,12 @@
 Trains the preset chunk by chunk in this process (imports and compilation
 included in the clock), exports the policy every `--check_every` chunks and
 runs the hover check on it through the NumPy inference module (SPEC section 5
-hover, 40 s, 100 seeds, no crash and worst-seed rmse <= 0.1 m). The time spent
-in the checks is excluded from the training clock and reported apart.
+hover, 40 s, 100 seeds, no crash and worst-seed rmse <= 0.1 m). With
+`--refine N`, every checked policy that does not crash (but has not passed) is
+refined for N steps through the simulator (`quadjax.refine`, the step the training
+CLI runs after SAC when refine_iterations > 0) and checked again; the refinement
+is on the training clock. The time spent in the checks is excluded from the
+training clock and reported apart.
 Writes the figures and the machine to benchmarks/RESULTS.md (section train_speed).
 """
 
@@ -34,6 +38,26 @@ from quadjax.inference import Policy  # noqa: E402
 from quadjax.train import _parse_value  # noqa: E402
 from quadjax.trainer import make_trainer  # noqa: E402
 
+_REFINERS: dict = {}
+
+
+def _refine(config: TrainConfig, trainer, state, steps: int):
+    """The exported actor of `state` refined for `steps` steps (`quadjax.refine`); (params, seconds)."""
+    from quadjax.refine import make_refiner
+    from quadjax.trainer import deterministic_action
+
+    t = time.perf_counter()
+    cfg = config.replace(refine_iterations=steps)
+    if "refiner" not in _REFINERS:  # compiled once per run
+        policy = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
+        _REFINERS["refiner"] = make_refiner(cfg, trainer.env, policy)
+    refiner = _REFINERS["refiner"]
+    rstate = refiner.init(trainer.policy_params(state), jax.random.PRNGKey(config.seed + 3_000_017))
+    for _ in range(-(-steps // cfg.refine_chunk)):
+        rstate, _ = refiner.chunk(rstate)
+    actor = jax.device_get(rstate.actor)
+    return actor, time.perf_counter() - t
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -47,6 +71,10 @@ def main() -> None:
     parser.add_argument("--keep_going", action="store_true",
                         help="train on after the first pass (to --max_minutes), checking as before")
     parser.add_argument("--save_dir", help="keep every checked policy here as UPDATES.npz")
+    parser.add_argument("--refine", type=int, default=0, metavar="N",
+                        help="refine each crash-free checked policy for N steps and check it again (0: off)")
+    parser.add_argument("--refine_max_crashes", type=int, default=0,
+                        help="refine checked policies with at most this many crashing seeds (default 0)")
     args = parser.parse_args()
 
     import sys
@@ -67,7 +95,7 @@ def main() -> None:
     if config.init_from:
         state = warm_start(state, config.init_from)
     jax.block_until_ready(state)
-    check_time, chunk_times, history = 0.0, [], []
+    check_time, refine_time, chunk_times, history = 0.0, 0.0, [], []
     passed_at = None
     tmp = tempfile.mkdtemp()
     for chunk in range(config.num_chunks):
@@ -91,6 +119,21 @@ def main() -> None:
             history.append((train_clock, int(state.replicated.updates), result))
             print(f"{train_clock:7.1f} s  updates {int(state.replicated.updates):7d}  crashes {result['crashes']:3d}"
                   f"  rmse mean {result['rmse_mean']:.3f}  worst {result['rmse_worst']:.3f}", flush=True)
+            if args.refine and not result["passed"] and result["crashes"] <= args.refine_max_crashes:
+                t = time.perf_counter()
+                refined, seconds = _refine(config, trainer, state, args.refine)
+                path = export_policy(f"{tmp}/refined.npz", refined, trainer.obs_mean, trainer.obs_std,
+                                     action_scale=0.15, w_max=float(trainer.env.params.w_max),
+                                     u_hover=float(trainer.env.params.u_hover), preset=config.param_preset)
+                check_start = time.perf_counter()
+                result = hover_check(Policy.load(path), seeds=args.seeds)
+                check_time += time.perf_counter() - check_start
+                refine_time += check_start - t
+                train_clock += check_start - t
+                history.append((train_clock, int(state.replicated.updates), result))
+                print(f"{train_clock:7.1f} s  + refined {args.refine} steps ({seconds:.0f} s): crashes "
+                      f"{result['crashes']:3d}  rmse mean {result['rmse_mean']:.3f}  worst {result['rmse_worst']:.3f}",
+                      flush=True)
             if result["passed"] and passed_at is None:
                 passed_at = history[-1]
             if passed_at is not None and not args.keep_going:
@@ -106,7 +149,8 @@ def main() -> None:
     lines = [
         f"Machine: {machine_description()}",
         f"Command: `python benchmarks/train_speed.py --preset {args.preset} --max_minutes {args.max_minutes:g}"
-        f" --check_every {args.check_every}" + (f" --set {' '.join(args.set)}" if args.set else "") + "`",
+        f" --check_every {args.check_every}" + (f" --refine {args.refine}" if args.refine else "")
+        + (f" --set {' '.join(args.set)}" if args.set else "") + "`",
         f"XLA_FLAGS: `{os.environ.get('XLA_FLAGS', '')}`",
         "",
         "| figure | value |",
@@ -126,6 +170,9 @@ def main() -> None:
     if best:
         lines.append(f"| best check seen | {best[2]['crashes']} crashes, worst rmse {best[2]['rmse_worst']:.3f} m, "
                      f"mean {best[2]['rmse_mean']:.3f} m at {best[0]:.0f} s |")
+    if args.refine:
+        lines.append(f"| of the training clock: refinement ({args.refine} steps per refined check) | "
+                     f"{refine_time:.0f} s |")
     lines.append(f"| time spent in hover checks (excluded) | {check_time:.0f} s |")
     text = "## Training speed (`benchmarks/train_speed.py`)\n\n" + "\n".join(lines)
     print(text)

@@ -230,7 +230,11 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         print(f"refining {source} on preset {config.name!r} for {iterations} steps "
               f"(python -m quadjax.refine {' '.join(shlex.quote(a) for a in argv)})")
-        path = refine_run(trainer, out, actor, progress=not args.no_progress)
+        carried = {}  # what the starting policy says of the SAC run that made it
+        if isinstance(start, Policy):
+            carried = {k[len("meta_"):]: v for k, v in start.metadata.items()
+                       if k in ("meta_env_steps", "meta_updates", "meta_seed")}
+        path = refine_run(trainer, out, actor, progress=not args.no_progress, metadata=carried)
     except (ValueError, PolicyFileError, TrainingDiverged, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

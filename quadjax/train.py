@@ -214,8 +214,11 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             bar = None
         if end_chunk == config.num_chunks and config.refine_iterations > 0:
             best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
+            source = best if best is not None else {"env_steps": int(state.replicated.env_steps),
+                                                    "updates": int(state.replicated.updates)}
             refine_run(trainer, run_dir, trainer.policy_params(state) if best_actor is None else best_actor,
-                       progress=progress)
+                       progress=progress, metadata={"env_steps": int(source["env_steps"]),
+                                                    "updates": int(source["updates"])})
     except KeyboardInterrupt:
         print(f"\ninterrupted; resume with: python -m quadjax.train --resume {run_dir}", file=sys.stderr)
         raise
@@ -230,6 +233,16 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
 REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "pwm_change", *EVAL_FIELDS]
 
 
+def _write_refine_log(path: Path, rows: list[dict]) -> None:
+    """refine.csv, rewritten whole (atomically) after every chunk: an interrupted refinement keeps its log."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=REFINE_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
 def _best_actor(run_dir: Path, trainer, state) -> Any:
     """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
     from flax import serialization
@@ -241,11 +254,12 @@ def _best_actor(run_dir: Path, trainer, state) -> Any:
 
 
 def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
-               iterations: int | None = None) -> Path:
+               iterations: int | None = None, metadata: dict | None = None) -> Path:
     """Refine `actor_params` through the simulator (`quadjax.refine`), evaluating every
     `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
     `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
-    the starting policy included, so refining never exports a worse-evaluated policy. Returns its path."""
+    the starting policy included, so refining never exports a worse-evaluated policy. `metadata`
+    (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     from quadjax.refine import make_refiner
     from quadjax.trainer import deterministic_action
 
@@ -285,6 +299,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)
+            _write_refine_log(csv_path, rows)
             if bar is not None:
                 bar.update(config.refine_chunk)
                 bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",
@@ -292,14 +307,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     finally:
         if bar is not None:
             bar.close()
-        with csv_path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=REFINE_FIELDS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
     if best["eval_crashes"] > 0:
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
               f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
-    _export(trainer, None, out, {"refine_iterations": int(best["iteration"]),
+    _export(trainer, None, out, {**(metadata or {}), "refine_iterations": int(best["iteration"]),
                                  **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
     return out
 
