@@ -8,9 +8,10 @@ Each run writes to its own directory: `config.json` (the resolved config),
 `metrics.csv` (one row per chunk), TensorBoard events in `tb/`, PNG plots of
 the training curves, `checkpoint.msgpack` (atomic, the whole training state)
 `policy.npz` (the exported policy, SPEC section 6, at the last checkpoint) and
-`best_policy.npz` (the policy of the best evaluation so far: no crash, lowest
-worst-seed hover rmse; SAC's policies fluctuate from one evaluation to the
-next, so this is the one to fly) with its networks in `best_networks.msgpack`
+`best_policy.npz` (the policy of the best evaluation so far: fewest crashes,
+then lowest worst-seed rmse; SAC's policies fluctuate from one evaluation to
+the next), and with `refine_iterations > 0` `refined_policy.npz` (that policy
+refined through the simulator, `quadjax.refine`: the one to fly) with its networks in `best_networks.msgpack`
 (a warm start for another run: `--init_from`). A run killed at any
 moment resumes from its last checkpoint with `--resume`, with nothing lost or
 duplicated in `metrics.csv`.
@@ -83,15 +84,21 @@ def _append_row(path: Path, row: dict) -> None:
 EVAL_FIELDS = ("eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst")
 
 
+def _rank(row: dict) -> tuple[float, float, float]:
+    """Order of evaluations, best first: fewest crashes, then lowest worst-seed rmse (inf
+    when a seed crashed), then highest return."""
+    return (float(row["eval_crashes"]), float(row["eval_rmse_worst"]), -float(row["eval_return"]))
+
+
 def _is_better(row: dict, best: dict | None) -> bool:
-    """Whether an evaluated row beats `best`: no crash, then a lower worst-seed rmse."""
+    """Whether an evaluated row beats `best` (None: any evaluated row does), by `_rank`."""
     try:
-        crashes, worst = float(row["eval_crashes"]), float(row["eval_rmse_worst"])
+        rank = _rank(row)
     except (KeyError, TypeError, ValueError):  # no evaluation in this row
         return False
-    if crashes != 0 or not math.isfinite(worst):
+    if any(math.isnan(x) for x in rank):
         return False
-    return best is None or worst < float(best["eval_rmse_worst"])
+    return best is None or rank < _rank(best)
 
 
 def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -> None:
@@ -273,9 +280,6 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     def evaluate(params) -> dict:
         return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
 
-    def rank(row: dict) -> tuple[float, float, float]:  # fewest crashes, then lowest worst rmse, then return
-        return (row["eval_crashes"], row["eval_rmse_worst"], -row["eval_return"])
-
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
     best_params, rows = actor_params, [best]
@@ -295,7 +299,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                                        f"the policies written before are kept")
             if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
                 row.update(evaluate(state.actor))
-                if rank(row) < rank(best):
+                if _is_better(row, best):
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -164,3 +165,71 @@ def test_scenarios_cli_plumbing(tmp_path, capsys):
     assert "hover_rotor3_upset" in report and "no crash in upset recovery" in report
     assert main(["--policy", str(SHIPPED), "--scenarios", "loops"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rotor", [2, 3, 4])
+def test_each_failed_rotor_is_rotor_1_in_a_mirror_or_a_half_turn(rotor):
+    """The dynamics of rotor k failed, mapped by quadjax.symmetry, are those of rotor 1 failed."""
+    from quadjax import dynamics
+    from quadjax.env import observation
+    from quadjax.symmetry import MIRRORS, PERMUTATIONS, action_from_rotor1, observation_to_rotor1, state_to_rotor1
+
+    params = make_params("paper")
+    step = jax.jit(dynamics.rk4_step)
+    rng = np.random.default_rng(rotor)
+    alive = np.ones(4, np.float32)
+    alive[rotor - 1] = 0
+    q = rng.normal(size=4)
+    q[0] += 5
+    q /= np.linalg.norm(q)
+    real = dynamics.QuadState(position=jnp.asarray(rng.normal(size=3)), quaternion=jnp.asarray(q),
+                              velocity=jnp.asarray(rng.normal(size=3)),
+                              body_rates=jnp.asarray(rng.normal(size=3) + [0, 0, 15.0]),
+                              rotor_speed=jnp.asarray((500 + 40 * rng.normal(size=4)) * alive),
+                              rotor_accel=jnp.zeros(4))
+    real = jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), real)
+    mapped = state_to_rotor1(real, rotor)
+    wind = rng.normal(size=3).astype(np.float32)
+    perm = list(PERMUTATIONS[rotor])
+    for _ in range(50):
+        u = (0.58 + 0.1 * rng.normal(size=4)).astype(np.float32)
+        real = step(params, real, jnp.asarray(u * params.w_max), jnp.asarray(wind), jnp.asarray(alive))
+        mapped = step(params, mapped, jnp.asarray(u[perm] * params.w_max), jnp.asarray(np.diag(MIRRORS[rotor]) * wind),
+                      jnp.asarray([0.0, 1, 1, 1]))
+    np.testing.assert_allclose(state_to_rotor1(real, rotor).to_vector(), mapped.to_vector(), rtol=2e-4, atol=2e-4)
+    assert float(jnp.linalg.norm(real.position - mapped.position)) > 0.1  # the maps are not the identity here
+    # The observation maps the same way, and actions map back by the inverse permutation.
+    goal = jnp.asarray([0.3, -0.2, 0.1], jnp.float32)
+    pwm = jnp.asarray(np.random.default_rng(0).uniform(0.4, 0.7, 4) * alive, jnp.float32)
+    obs = observation(real, goal, pwm)
+    expected = observation(state_to_rotor1(real, rotor), goal * jnp.asarray(np.diag(MIRRORS[rotor]), jnp.float32),
+                           pwm[jnp.asarray(perm)])
+    np.testing.assert_allclose(observation_to_rotor1(obs, rotor), expected, atol=1e-5)
+    a = jnp.asarray([0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_array_equal(action_from_rotor1(a, rotor)[jnp.asarray(perm)], a)
+
+
+def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
+    from quadjax.distill import DistillConfig, make_distiller
+    from quadjax.refine import actor_params_from_policy
+    from quadjax.sac import Actor
+    from quadjax.trainer import deterministic_action
+
+    task = load_preset("any_rotor_hover")
+    teacher_policy = Policy.load(SHIPPED)
+    net, teacher_params = Actor(hidden=(64, 64)), actor_params_from_policy(teacher_policy)
+    mean, std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
+    config = DistillConfig(iterations=60, num_envs=16, buffer_size=512, batch_size=64, chunk=20, beta_iterations=10,
+                           student_hidden=(32, 32), lr=3e-3)
+    env = QuadrotorEnv(task.env_config(), make_params("paper"))
+    teacher = lambda o: deterministic_action(net, teacher_params, o, mean, std)  # noqa: E731
+    _, init, chunk = make_distiller(task, config, env, teacher, mean, std)
+    state = init(jax.random.PRNGKey(0))
+    losses = []
+    for _ in range(3):
+        state, metrics = chunk(state)
+        losses.append(float(metrics["loss"]))
+    assert int(state.iterations) == 60 and float(metrics["beta"]) == 0.0
+    assert losses[-1] < 0.5 * losses[0], losses
+    with pytest.raises(ValueError, match="buffer_size"):
+        DistillConfig(num_envs=16, buffer_size=100)

@@ -187,12 +187,16 @@ def test_actor_average_is_what_gets_exported(tmp_path):
     assert not np.allclose(exported[0], np.asarray(state.replicated.actor["params"]["Dense_0"]["kernel"]))
 
 
-def test_best_policy_rule_needs_no_crash_then_lower_worst_rmse():
+def test_best_policy_rule_fewest_crashes_then_lower_worst_rmse_then_return():
     from quadjax.train import _is_better
 
-    row = lambda crashes, worst: {"eval_crashes": str(crashes), "eval_rmse_worst": str(worst)}
-    assert _is_better(row(0, 0.3), None)
-    assert not _is_better(row(1, 0.01), None)                   # a crash never wins
-    assert not _is_better(row(0, float("inf")), None)
-    assert not _is_better({"eval_crashes": "", "eval_rmse_worst": ""}, None)  # chunk without evaluation
+    def row(crashes, worst, ret=-100.0):
+        return {"eval_crashes": str(crashes), "eval_rmse_worst": str(worst), "eval_return": str(ret)}
+
+    assert _is_better(row(0, 0.3), None) and _is_better(row(3, float("inf")), None)  # the first evaluation
+    assert not _is_better({"eval_crashes": "", "eval_rmse_worst": "", "eval_return": ""}, None)  # no evaluation
     assert _is_better(row(0, 0.2), row(0, 0.3)) and not _is_better(row(0, 0.3), row(0, 0.2))
+    assert _is_better(row(0, 0.9), row(1, float("inf")))                 # fewer crashes beat a lower rmse
+    assert not _is_better(row(2, float("inf")), row(1, float("inf")))
+    assert _is_better(row(1, float("inf"), -50.0), row(1, float("inf"), -60.0))  # tie: the higher return
+    assert not _is_better(row(0, 0.2), row(0, 0.2))

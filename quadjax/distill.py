@@ -1,0 +1,224 @@
+"""One policy for any failed rotor, distilled from a rotor-1 policy through the vehicle's symmetries.
+
+A rotor-1 policy already flies any failed rotor when its observation and action are
+mapped through `quadjax.symmetry` (a mirror or a half turn), but that composition is not
+one network of the SPEC section 6 format: it has to know which rotor failed. Distillation
+makes it one: a student `sac.Actor` learns to output the teacher's action
+
+    teacher(obs, k) = action_from_rotor1(pi_1(observation_to_rotor1(obs, k)), k)
+
+on the states the student itself visits (DAgger, Ross et al. 2011): a batch of vehicles of
+the training task flies, each step driven by the teacher with probability beta (1 at first,
+down to 0 after `beta_iterations`) and by the student otherwise; every visited observation
+is stored with the teacher's action in a ring buffer in device memory, and the student takes
+an Adam step on the squared action error of a random batch. All of it is one `lax.scan` per
+`chunk` iterations. The student (its own widths) is then usually refined on the same task
+(`quadjax.refine`).
+
+    python -m quadjax.distill --teacher policies/paper_hover.npz --preset any_rotor_hover --out runs/distill
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from quadjax import sac
+from quadjax.config import TrainConfig
+from quadjax.env import QuadrotorEnv
+from quadjax.symmetry import action_from_rotor1, observation_to_rotor1
+from quadjax.wrappers import wrap_for_training
+
+__all__ = ["DistillConfig", "DistillState", "make_distiller", "main"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    """Settings of the distillation (the task comes from a TrainConfig)."""
+
+    iterations: int = 3000
+    """Student gradient steps."""
+    num_envs: int = 256
+    """Vehicles flying at once."""
+    steps_per_iteration: int = 2
+    """Env steps of every vehicle per gradient step."""
+    buffer_size: int = 131_072
+    """Observations (with the teacher's actions) kept for regression (a multiple of num_envs)."""
+    batch_size: int = 1024
+    lr: float = 1e-3
+    beta_iterations: int = 1000
+    """Iterations over which the teacher's share of the driving falls linearly from 1 to 0."""
+    student_hidden: tuple[int, ...] = (128, 128)
+    chunk: int = 100
+    """Iterations per jitted call."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "num_envs", "steps_per_iteration", "buffer_size", "batch_size", "chunk"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"DistillConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if self.buffer_size % self.num_envs:
+            raise ValueError(f"DistillConfig.buffer_size must be a multiple of num_envs ({self.num_envs})")
+        if not (self.lr > 0 and self.beta_iterations >= 0):
+            raise ValueError("DistillConfig.lr must be > 0 and beta_iterations >= 0")
+
+
+@struct.dataclass
+class DistillState:
+    student: Any
+    opt_state: Any
+    env_state: Any
+    obs: jax.Array
+    """(buffer_size, 22) visited observations."""
+    target: jax.Array
+    """(buffer_size, 4) the teacher's actions there."""
+    filled: jax.Array
+    cursor: jax.Array
+    key: jax.Array
+    iterations: jax.Array
+
+
+def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, teacher, obs_mean, obs_std):
+    """(student actor module, init(key) -> DistillState, chunk(state) -> (state, metrics)), jitted.
+
+    `teacher(obs) -> action` is the rotor-1 policy on raw observations of one vehicle."""
+    student = sac.Actor(hidden=config.student_hidden, action_size=4, init_log_std=task.init_log_std)
+    train_env = wrap_for_training(env)
+    optimizer = optax.adam(config.lr)
+    n, cap = config.num_envs, config.buffer_size
+
+    def act(params, obs):
+        mean, _ = student.apply(params, (obs - obs_mean) / obs_std)
+        return jnp.tanh(mean)
+
+    def teach(obs, rotor):
+        return jax.vmap(lambda o, k: action_from_rotor1(teacher(observation_to_rotor1(o, k)), k))(obs, rotor)
+
+    def init(key):
+        k_net, k_env, k_loop = jax.random.split(key, 3)
+        params = student.init(k_net, jnp.zeros((1, 22)))
+        return DistillState(student=params, opt_state=optimizer.init(params),
+                            env_state=train_env.reset(jax.random.split(k_env, n)),
+                            obs=jnp.zeros((cap, 22), jnp.float32), target=jnp.zeros((cap, 4), jnp.float32),
+                            filled=jnp.zeros((), jnp.int32), cursor=jnp.zeros((), jnp.int32), key=k_loop,
+                            iterations=jnp.zeros((), jnp.int32))
+
+    def one(state: DistillState, _):
+        key, k_mix, k_batch = jax.random.split(state.key, 3)
+        beta = jnp.clip(1.0 - state.iterations / max(config.beta_iterations, 1), 0.0, 1.0)
+
+        def env_step(carry, k):
+            env_state, obs_buf, tgt_buf, cursor = carry
+            obs = env_state.obs
+            target = teach(obs, env_state.info["failed_rotor"])
+            drive = jnp.where(jax.random.uniform(k, (n, 1)) < beta, target, act(state.student, obs))
+            obs_buf = jax.lax.dynamic_update_slice(obs_buf, obs, (cursor, 0))
+            tgt_buf = jax.lax.dynamic_update_slice(tgt_buf, target, (cursor, 0))
+            return (train_env.step(env_state, drive), obs_buf, tgt_buf, (cursor + n) % cap), None
+
+        carry = (state.env_state, state.obs, state.target, state.cursor)
+        (env_state, obs_buf, tgt_buf, cursor), _ = jax.lax.scan(
+            env_step, carry, jax.random.split(k_mix, config.steps_per_iteration))
+        filled = jnp.minimum(state.filled + n * config.steps_per_iteration, cap)
+        idx = jax.random.randint(k_batch, (config.batch_size,), 0, filled)
+
+        def loss_fn(params):
+            return jnp.mean(jnp.sum((act(params, obs_buf[idx]) - tgt_buf[idx]) ** 2, axis=-1))
+
+        loss, grads = jax.value_and_grad(loss_fn)(state.student)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.student)
+        crashed = jnp.mean(env_state.info["crashed"])
+        new = DistillState(student=optax.apply_updates(state.student, updates), opt_state=opt_state,
+                           env_state=env_state, obs=obs_buf, target=tgt_buf, filled=filled, cursor=cursor, key=key,
+                           iterations=state.iterations + 1)
+        return new, {"loss": loss, "beta": beta, "crash_rate": crashed}
+
+    def chunk(state):
+        state, metrics = jax.lax.scan(one, state, None, length=config.chunk)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    return student, jax.jit(init), jax.jit(chunk, donate_argnums=0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m quadjax.distill`: distil a rotor-1 policy into an any-rotor policy."""
+    import argparse
+    import csv
+    import sys
+    import time
+    from pathlib import Path
+
+    from quadjax.config import load_preset
+    from quadjax.export import export_policy
+    from quadjax.inference import Policy, PolicyFileError
+    from quadjax.params import make_params
+    from quadjax.randomization import randomize_params
+    from quadjax.refine import actor_params_from_policy
+    from quadjax.trainer import deterministic_action, make_trainer
+
+    parser = argparse.ArgumentParser(prog="python -m quadjax.distill", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--teacher", required=True, help="exported rotor-1 policy (.npz)")
+    parser.add_argument("--preset", required=True, help="training preset that defines the task (its failed_rotors, "
+                        "goals, wind, starts, vehicles) and the student's observation scaling")
+    parser.add_argument("--out", required=True, help="output directory (distill.csv, distilled_policy.npz)")
+    parser.add_argument("--iterations", type=int, default=DistillConfig.iterations)
+    parser.add_argument("--student_hidden", default="128,128", help="student widths (default 128,128)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    try:
+        task = load_preset(args.preset)
+        widths = tuple(int(w) for w in args.student_hidden.split(",") if w.strip())
+        config = DistillConfig(iterations=args.iterations, student_hidden=widths, seed=args.seed)
+        teacher_policy = Policy.load(args.teacher)
+        params = make_params(task.param_preset)
+        env = QuadrotorEnv(task.env_config(), params,
+                           randomize_params=randomize_params if task.randomize_params else None)
+        # The teacher runs on its own networks and scaling; the student uses the task's scaling.
+        teacher_net = sac.Actor(hidden=tuple(int(w.shape[1]) for w in teacher_policy.weights[:-1]))
+        teacher_actor = actor_params_from_policy(teacher_policy, task.init_log_std)
+        t_mean, t_std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
+
+        def teacher(obs):
+            return deterministic_action(teacher_net, teacher_actor, obs, t_mean, t_std)
+
+        student_task = task.replace(actor_hidden=widths)
+        trainer = make_trainer(student_task)
+        _, init, chunk = make_distiller(task, config, env, teacher, trainer.obs_mean, trainer.obs_std)
+    except (ValueError, PolicyFileError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    state = init(jax.random.PRNGKey(config.seed))
+    rows, t0 = [], time.perf_counter()
+    for _ in range(math.ceil(config.iterations / config.chunk)):
+        state, metrics = chunk(state)
+        row = {"iteration": int(state.iterations), "wall_time_s": round(time.perf_counter() - t0, 2),
+               **{k: float(v) for k, v in jax.device_get(metrics).items()}}
+        rows.append(row)
+        print(row, flush=True)
+    eval_ = {k: float(v) for k, v in jax.device_get(trainer.evaluate(state.student, jax.random.PRNGKey(1))).items()}
+    print("evaluation:", eval_)
+    with (out / "distill.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    path = export_policy(out / "distilled_policy.npz", state.student, trainer.obs_mean, trainer.obs_std,
+                         action_scale=task.env_config().action_scale, w_max=float(params.w_max),
+                         u_hover=float(params.u_hover), preset=task.param_preset,
+                         metadata={"train_preset": task.name, "teacher": str(args.teacher),
+                                   "distill_iterations": int(state.iterations), **{k: eval_[k] for k in eval_}})
+    print(f"distilled policy: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
