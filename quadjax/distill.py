@@ -90,7 +90,8 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
     `teacher(obs) -> action` is the rotor-1 policy on raw observations of one vehicle."""
     student = sac.Actor(hidden=config.student_hidden, action_size=4, init_log_std=task.init_log_std)
     train_env = wrap_for_training(env)
-    optimizer = optax.adam(config.lr)
+    # Adam with a cosine decay to 1% of lr over the run: the late steps fit the fine detail.
+    optimizer = optax.adam(optax.cosine_decay_schedule(config.lr, config.iterations, alpha=0.01))
     n, cap = config.num_envs, config.buffer_size
 
     def act(params, obs):
@@ -169,12 +170,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="output directory (distill.csv, distilled_policy.npz)")
     parser.add_argument("--iterations", type=int, default=DistillConfig.iterations)
     parser.add_argument("--student_hidden", default="128,128", help="student widths (default 128,128)")
+    parser.add_argument("--beta_iterations", type=int, default=DistillConfig.beta_iterations)
+    parser.add_argument("--lr", type=float, default=DistillConfig.lr)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     try:
         task = load_preset(args.preset)
         widths = tuple(int(w) for w in args.student_hidden.split(",") if w.strip())
-        config = DistillConfig(iterations=args.iterations, student_hidden=widths, seed=args.seed)
+        config = DistillConfig(iterations=args.iterations, student_hidden=widths, seed=args.seed,
+                               beta_iterations=args.beta_iterations, lr=args.lr)
         teacher_policy = Policy.load(args.teacher)
         params = make_params(task.param_preset)
         env = QuadrotorEnv(task.env_config(), params,

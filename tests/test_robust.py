@@ -219,17 +219,24 @@ def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
     teacher_policy = Policy.load(SHIPPED)
     net, teacher_params = Actor(hidden=(64, 64)), actor_params_from_policy(teacher_policy)
     mean, std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
-    config = DistillConfig(iterations=60, num_envs=16, buffer_size=512, batch_size=64, chunk=20, beta_iterations=10,
-                           student_hidden=(32, 32), lr=3e-3)
+    # The teacher drives throughout (beta stays near 1): the student must fit its actions there.
+    config = DistillConfig(iterations=300, num_envs=16, buffer_size=9600, batch_size=64, chunk=50,
+                           beta_iterations=100_000, student_hidden=(32, 32), lr=3e-3)
     env = QuadrotorEnv(task.env_config(), make_params("paper"))
     teacher = lambda o: deterministic_action(net, teacher_params, o, mean, std)  # noqa: E731
-    _, init, chunk = make_distiller(task, config, env, teacher, mean, std)
-    state = init(jax.random.PRNGKey(0))
-    losses = []
-    for _ in range(3):
+    student, init, chunk = make_distiller(task, config, env, teacher, mean, std)
+    start = init(jax.random.PRNGKey(0))
+    first = jax.tree.map(jnp.copy, start.student)  # chunk donates its input
+    state = start
+    for _ in range(6):
         state, metrics = chunk(state)
-        losses.append(float(metrics["loss"]))
-    assert int(state.iterations) == 60 and float(metrics["beta"]) == 0.0
-    assert losses[-1] < 0.5 * losses[0], losses
+    assert int(state.iterations) == 300 and float(metrics["beta"]) > 0.99
+    # On every teacher-labelled state it was trained on (the buffer holds them all), it moved toward the teacher.
+    obs, target = state.obs, state.target
+
+    def error(params):
+        return float(jnp.mean(jnp.sum((jnp.tanh(student.apply(params, (obs - mean) / std)[0]) - target) ** 2, -1)))
+
+    assert error(state.student) < 0.6 * error(first), (error(state.student), error(first))
     with pytest.raises(ValueError, match="buffer_size"):
         DistillConfig(num_envs=16, buffer_size=100)
