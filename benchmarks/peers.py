@@ -16,7 +16,8 @@ the copy is checked against the library's own deterministic action on a few obse
 Trainers, each in its own process (peak memory = that process's maximum resident set, from
 `os.wait4`), each with the same wall-clock budget:
 
-1. quadjax: `quadjax.trainer` with the default preset, unchanged.
+1. quadjax: `quadjax.trainer` with the default preset, unchanged: SAC, and a crash-free checked
+   policy refined for the preset's `refine_iterations` steps (`quadjax.refine`, on the clock) and checked again.
 2. Brax SAC: `brax.training.agents.sac.train` on `QuadrotorEnv` with
    `wrap_env_fn=quadjax.wrappers.wrap_for_training`; settings in BRAX_SAC below.
 3. SBX SAC (Stable-Baselines-Jax) through `quadjax.gymnasium_env.QuadrotorGymEnv`.
@@ -77,7 +78,8 @@ TINY = dict(brax=dict(num_envs=4, batch_size=16, grad_updates_per_step=1, min_re
                       hidden_layer_sizes=(8, 8), num_eval_envs=2, epoch_steps=4),
             sb3=dict(learning_starts=20, batch_size=16, buffer_size=10_000, net_arch=(8, 8)),
             quadjax=dict(num_envs=8, chunk_steps=5, updates_per_step=1, batch_size=16, buffer_size=4096,
-                         learning_starts=1, actor_hidden=(8, 8), critic_hidden=(8, 8, 8)))
+                         learning_starts=1, actor_hidden=(8, 8), critic_hidden=(8, 8, 8), refine_iterations=2,
+                         refine_chunk=1, refine_envs=4, refine_horizon=5))
 
 
 # ============================================================================ worker side
@@ -161,9 +163,11 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
 
     from quadjax.export import export_policy
     from quadjax.inference import Policy
+    from quadjax.refine import refine_params
     from quadjax.trainer import make_trainer
 
     config = _task_config(spec["tiny"])
+    refiner_cache: dict = {}
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(config.seed))
     jax.block_until_ready(state)
@@ -175,12 +179,21 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
         chunk_s.append(time.perf_counter() - t)
         chunks += 1
         if clock.due():
-            path = export_policy(f"{tmp}/policy.npz", state.replicated.actor, trainer.obs_mean, trainer.obs_std,
-                                 action_scale=0.15, w_max=float(trainer.env.params.w_max),
-                                 u_hover=float(trainer.env.params.u_hover), preset=config.param_preset)
-            steps = chunks * config.chunk_steps * config.num_envs
-            if clock.check(Policy.load(path), steps, int(state.replicated.updates)):
+            def export(actor):
+                return Policy.load(export_policy(
+                    f"{tmp}/policy.npz", actor, trainer.obs_mean, trainer.obs_std, action_scale=0.15,
+                    w_max=float(trainer.env.params.w_max), u_hover=float(trainer.env.params.u_hover),
+                    preset=config.param_preset))
+
+            steps, updates = chunks * config.chunk_steps * config.num_envs, int(state.replicated.updates)
+            actor = trainer.policy_params(state)  # what the trainer exports (the actor's moving average)
+            if clock.check(export(actor), steps, updates):
                 break
+            # The default pipeline refines a flying SAC policy through the simulator (on the clock).
+            if config.refine_iterations and clock.history[-1]["crashes"] == 0:
+                refined = refine_params(trainer, actor, config.refine_iterations, config.seed, refiner_cache)
+                if clock.check(export(refined), steps, updates):
+                    break
     steady = chunk_s[1:] or chunk_s
     per_chunk = sum(steady) / len(steady)
     clock.finish(settings=dict(num_envs=config.num_envs, updates_per_step=config.updates_per_step,

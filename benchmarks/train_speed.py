@@ -38,24 +38,15 @@ from quadjax.inference import Policy  # noqa: E402
 from quadjax.train import _parse_value  # noqa: E402
 from quadjax.trainer import make_trainer  # noqa: E402
 
-_REFINERS: dict = {}
+_REFINER_CACHE: dict = {}
 
 
 def _refine(config: TrainConfig, trainer, state, steps: int):
     """The exported actor of `state` refined for `steps` steps (`quadjax.refine`); (params, seconds)."""
-    from quadjax.refine import make_refiner
-    from quadjax.trainer import deterministic_action
+    from quadjax.refine import refine_params
 
     t = time.perf_counter()
-    cfg = config.replace(refine_iterations=steps)
-    if "refiner" not in _REFINERS:  # compiled once per run
-        policy = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
-        _REFINERS["refiner"] = make_refiner(cfg, trainer.env, policy)
-    refiner = _REFINERS["refiner"]
-    rstate = refiner.init(trainer.policy_params(state), jax.random.PRNGKey(config.seed + 3_000_017))
-    for _ in range(-(-steps // cfg.refine_chunk)):
-        rstate, _ = refiner.chunk(rstate)
-    actor = jax.device_get(rstate.actor)
+    actor = refine_params(trainer, trainer.policy_params(state), steps, config.seed, _REFINER_CACHE)
     return actor, time.perf_counter() - t
 
 

@@ -38,7 +38,8 @@ from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv
 from quadjax.wrappers import wrap_for_training
 
-__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "actor_params_from_policy", "main"]
+__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "actor_params_from_policy",
+           "main"]
 
 
 @struct.dataclass
@@ -117,6 +118,25 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         return loss, grads
 
     return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad))
+
+
+def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, cache: dict | None = None) -> Any:
+    """`actor_params` refined for `steps` steps on the trainer's task, with no evaluation
+    (the caller judges the result, for example by the hover check). `cache` (a dict kept by
+    the caller) holds the compiled refiner between calls."""
+    from quadjax.trainer import deterministic_action
+
+    config = trainer.config
+    cache = {} if cache is None else cache
+    if "refiner" not in cache:
+        def policy(p, obs):
+            return deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)
+        cache["refiner"] = make_refiner(config, trainer.env, policy)
+    refiner = cache["refiner"]
+    state = refiner.init(actor_params, jax.random.PRNGKey(seed + 3_000_017))
+    for _ in range(-(-steps // config.refine_chunk)):
+        state, _ = refiner.chunk(state)
+    return jax.device_get(state.actor)
 
 
 def actor_params_from_policy(policy: Any, init_log_std: float = -1.5) -> dict:
