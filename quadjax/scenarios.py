@@ -154,7 +154,7 @@ def _cell(metrics: dict, seeds: int) -> str:
 
 def scenario_tables(results: dict) -> str:
     """Markdown: per scenario, crashes / worst rmse / mean rmse (flown seeds) of each controller.
-    The corners scenario is summarised by its worst corner."""
+    The corners scenario is summarised over all corners and over the corners flown without a crash."""
     names = list(results["controllers"])
     seeds = results["seeds"]
     head = "| case | " + " | ".join(f"{n}: crashes | worst rmse (m) | mean rmse (m)" for n in names) + " |"
@@ -163,14 +163,22 @@ def scenario_tables(results: dict) -> str:
     for scenario, labels in results["scenarios"].items():
         parts += [f"### {scenario}", "", head, rule]
         if scenario == "corners":
-            row = [f"all {len(labels)} corners (worst)"]
-            for n in names:
-                m = results["controllers"][n]["metrics"]
-                crashes = sum(m[lab]["crashes"] for lab in labels)
-                worst, case = _worst(m, labels, "rmse_worst")
-                row.append(f"{crashes}/{seeds * len(labels)} | {worst:.3f} ({case}) | "
-                           f"{np.mean([m[lab]['rmse_mean'] for lab in labels]):.3f}")
-            parts.append("| " + " | ".join(row) + " |")
+            for title, pick in (("all corners", labels), ("corners with no crash", None)):
+                row = [f"{title}"]
+                for n in names:
+                    m = results["controllers"][n]["metrics"]
+                    chosen = pick if pick is not None else [lab for lab in labels if m[lab]["crashes"] == 0]
+                    if not chosen:
+                        row.append("0 corners | - | -")
+                        continue
+                    crashes = sum(m[lab]["crashes"] for lab in chosen)
+                    worst, case = _worst(m, chosen, "rmse_worst")
+                    worst_text = f"{worst:.3f} ({case})" if np.isfinite(worst) else "crashed"
+                    flown = [float(m[lab]["rmse_mean_flown"]) for lab in chosen
+                             if m[lab]["rmse_mean_flown"] is not None and np.isfinite(m[lab]["rmse_mean_flown"])]
+                    mean_text = f"{np.mean(flown):.3f}" if flown else "-"
+                    row.append(f"{crashes}/{seeds * len(chosen)} in {len(chosen)} corners | {worst_text} | {mean_text}")
+                parts.append("| " + " | ".join(row) + " |")
         else:
             for lab in labels:
                 parts.append(f"| {lab} | " + " | ".join(_cell(results["controllers"][n]["metrics"][lab], seeds)
