@@ -19,7 +19,7 @@ from quadjax.train import TrainingDiverged, main, train
 TINY = dict(num_envs=8, buffer_size=8 * 100, chunk_steps=20, updates_per_step=2, batch_size=16,
             learning_starts=10, total_steps=80, checkpoint_every=1, eval_every=2, eval_envs=2,
             actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False,
-            eval_seconds=6.0)
+            eval_seconds=6.0, refine_iterations=0)
 TINY_ARGS = [f"--{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
 DETERMINISTIC_COLUMNS = ["chunk", "env_steps", "updates", "episode_return", "crashes", "alpha", "q_loss",
                          "actor_loss", "eval_return"]
