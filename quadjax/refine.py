@@ -38,8 +38,8 @@ from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv
 from quadjax.wrappers import wrap_for_training
 
-__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "actor_params_from_policy",
-           "main"]
+__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "trainer_refiner",
+           "actor_params_from_policy", "main"]
 
 
 @struct.dataclass
@@ -120,18 +120,23 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad))
 
 
+def trainer_refiner(trainer: Any) -> Refiner:
+    """`make_refiner` for a `quadjax.trainer.Trainer`: its task, and its actor's exported behaviour."""
+    from quadjax.trainer import deterministic_action
+
+    def policy(params, obs):
+        return deterministic_action(trainer.actor, params, obs, trainer.obs_mean, trainer.obs_std)
+    return make_refiner(trainer.config, trainer.env, policy)
+
+
 def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, cache: dict | None = None) -> Any:
     """`actor_params` refined for `steps` steps on the trainer's task, with no evaluation
     (the caller judges the result, for example by the hover check). `cache` (a dict kept by
     the caller) holds the compiled refiner between calls."""
-    from quadjax.trainer import deterministic_action
-
     config = trainer.config
     cache = {} if cache is None else cache
     if "refiner" not in cache:
-        def policy(p, obs):
-            return deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)
-        cache["refiner"] = make_refiner(config, trainer.env, policy)
+        cache["refiner"] = trainer_refiner(trainer)
     refiner = cache["refiner"]
     state = refiner.init(actor_params, jax.random.PRNGKey(seed + 3_000_017))
     for _ in range(-(-steps // config.refine_chunk)):

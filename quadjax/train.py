@@ -10,9 +10,10 @@ the training curves, `checkpoint.msgpack` (atomic, the whole training state)
 `policy.npz` (the exported policy, SPEC section 6, at the last checkpoint) and
 `best_policy.npz` (the policy of the best evaluation so far: fewest crashes,
 then lowest worst-seed rmse; SAC's policies fluctuate from one evaluation to
-the next), and with `refine_iterations > 0` `refined_policy.npz` (that policy
-refined through the simulator, `quadjax.refine`: the one to fly) with its networks in `best_networks.msgpack`
-(a warm start for another run: `--init_from`). A run killed at any
+the next) with its networks in `best_networks.msgpack` (a warm start for
+another run: `--init_from`), and with `refine_iterations > 0`
+`refined_policy.npz` (that policy refined through the simulator,
+`quadjax.refine`: the one to fly) with its log `refine.csv`. A run killed at any
 moment resumes from its last checkpoint with `--resume`, with nothing lost or
 duplicated in `metrics.csv`.
 """
@@ -63,10 +64,11 @@ def _read_rows(path: Path, before_chunk: int) -> list[dict]:
         return [row for row in csv.DictReader(f) if int(row["chunk"]) < before_chunk]
 
 
-def _write_rows(path: Path, rows: list[dict]) -> None:
+def _write_rows(path: Path, rows: list[dict], fields: list[str] = METRIC_FIELDS) -> None:
+    """Rewrite a CSV log whole, atomically (temp file, then rename)."""
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
     tmp.replace(path)
@@ -240,16 +242,6 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
 REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "pwm_change", *EVAL_FIELDS]
 
 
-def _write_refine_log(path: Path, rows: list[dict]) -> None:
-    """refine.csv, rewritten whole (atomically) after every chunk: an interrupted refinement keeps its log."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=REFINE_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-    tmp.replace(path)
-
-
 def _best_actor(run_dir: Path, trainer, state) -> Any:
     """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
     from flax import serialization
@@ -267,13 +259,11 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
     the starting policy included, so refining never exports a worse-evaluated policy. `metadata`
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
-    from quadjax.refine import make_refiner
-    from quadjax.trainer import deterministic_action
+    from quadjax.refine import trainer_refiner
 
     config = trainer.config
     iterations = config.refine_iterations if iterations is None else iterations
-    policy = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
-    refiner = make_refiner(config, trainer.env, policy)
+    refiner = trainer_refiner(trainer)
     eval_key = jax.random.PRNGKey(config.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
 
@@ -303,7 +293,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)
-            _write_refine_log(csv_path, rows)
+            _write_rows(csv_path, rows, REFINE_FIELDS)  # an interrupted refinement keeps its log
             if bar is not None:
                 bar.update(config.refine_chunk)
                 bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",
