@@ -142,6 +142,14 @@ class TrainConfig:
     """Goal error (m) beyond which the refinement loss grows linearly instead of quadratically."""
     refine_smoothness: float = 1.0
     """Weight (m^2 per PWM^2) of the squared PWM change per step in the refinement loss."""
+    refine_transient_envs: int = 0
+    """Fresh failures flown per refinement step besides the continuing flights (0: none): each
+    flies from a new failure for `refine_transient_horizon` steps and adds its mean squared goal
+    error (no Huber cap) to the loss. The continuing flights spend most of their time in the long
+    hover, so a policy that diverges in the spin-up after the failure for a few starts keeps
+    crashing there unless the transient is weighted on its own."""
+    refine_transient_horizon: int = 300
+    """Steps (0.01 s each) of each fresh-failure flight of the refinement."""
     refine_chunk: int = 25
     """Refinement steps per jitted call."""
     refine_eval_every: int = 4
@@ -215,14 +223,14 @@ class TrainConfig:
         need(self.param_preset in PARAM_PRESETS, "param_preset", f"must be one of {sorted(PARAM_PRESETS)}")
         for f in ("num_envs", "updates_per_step", "batch_size", "buffer_size", "total_steps", "chunk_steps",
                   "checkpoint_every", "eval_envs", "episode_length", "refine_envs", "refine_horizon",
-                  "refine_episode_length", "refine_chunk", "refine_eval_every"):
+                  "refine_transient_horizon", "refine_episode_length", "refine_chunk", "refine_eval_every"):
             need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
         need(self.eval_trajectory in TRAJECTORY_NAMES, "eval_trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
         need(0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction", "must be in (0, 1]")
         need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
         need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
-        need(isinstance(self.refine_iterations, int) and self.refine_iterations >= 0, "refine_iterations",
-             "must be an integer >= 0")
+        for f in ("refine_iterations", "refine_transient_envs"):
+            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 0, f, "must be an integer >= 0")
         need(self.eval_every >= 0, "eval_every", "must be >= 0")
         need(self.buffer_size % self.num_envs == 0, "buffer_size", f"must be a multiple of num_envs ({self.num_envs})")
         need(self.buffer_size >= self.num_envs * 2, "buffer_size", "must hold at least two env steps")

@@ -14,6 +14,16 @@ keeps the PWMs from chattering), back-propagated through the
 dynamics of the window (truncated backpropagation through time). The flights go on
 from one window to the next and restart with fresh draws when they end, so the
 windows cover the whole episode: the transient after the failure and the long hover.
+
+Those flights spend most of their time hovering, so a policy that diverges in the
+spin-up after the failure from a few starts would keep crashing there. With
+`refine_transient_envs > 0` each step also flies that many fresh failures for
+`refine_transient_horizon` steps and adds the same mean with the plain squared error
+(no Huber cap, so a vehicle drifting off weighs in proportion). Measured on a SAC policy
+whose hover check had 2 crashing seeds: refining the continuing flights alone (even with
+the squared error) left 1 of 128 evaluation seeds crashing; 4 s windows that each start at a
+failure took it to 0 within 50 steps, and refining the hover afterwards alone brought the
+crash back.
 The task is the training config's own (rotors, goals, wind, start states, vehicle
 randomisation), with `refine_episode_length`-step episodes.
 
@@ -50,6 +60,8 @@ class RefineState:
     env_state: Any
     """The batch of flights, continued from one window to the next."""
     iterations: jax.Array
+    key: jax.Array
+    """Draws the fresh failures of the transient flights."""
 
 
 def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
@@ -81,40 +93,58 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     env = refine_env(config, base)
     optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
     weight = config.refine_smoothness
+    crash_distance = config.env_config().crash_distance
 
-    def window(actor_params, env_state):
+    def fly(actor_params, env_state, horizon: int, delta: float):
+        """`horizon` closed-loop steps; per step and vehicle: (huber error, squared PWM change, |PWM change|)."""
         def body(state, _):
             new = env.step(state, policy(actor_params, state.obs))
             error = new.pipeline_state.quad.position - new.info["goal"]
             du = new.pipeline_state.pwm - state.pipeline_state.pwm
             live = 1.0 - new.done  # the step that ends an episode (and restarts it) is left out
             dist = jnp.sqrt(jnp.sum(error * error, axis=-1) + 1e-12)
-            sq = _huber_squared(dist, config.refine_huber) * live
-            smooth = jnp.sum(du * du, axis=-1) * live
-            return new, (sq, smooth, jnp.sum(jnp.abs(du), axis=-1) * live)
+            return new, (_huber_squared(dist, delta) * live, jnp.sum(du * du, axis=-1) * live,
+                         jnp.sum(jnp.abs(du), axis=-1) * live)
 
-        final, (sq, smooth, du_abs) = jax.lax.scan(body, env_state, None, length=config.refine_horizon)
+        return jax.lax.scan(body, env_state, None, length=horizon)
+
+    def window(actor_params, env_state, key):
+        final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine_horizon, config.refine_huber)
         loss = jnp.mean(sq + weight * smooth)
-        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs))
+        transient_sq = jnp.zeros(())
+        if config.refine_transient_envs:
+            # Fresh failures, flown through the spin-up; squared error up to the crash distance.
+            fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
+            _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
+            loss = loss + jnp.mean(tsq + weight * tsmooth)
+            transient_sq = jnp.mean(tsq)
+        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq)
 
     def one(state: RefineState, _):
-        (loss, (env_state, sq, du)), grads = jax.value_and_grad(window, has_aux=True)(state.actor, state.env_state)
+        key, sub = jax.random.split(state.key)
+        (loss, (env_state, sq, du, tsq)), grads = jax.value_and_grad(window, has_aux=True)(
+            state.actor, state.env_state, sub)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.actor)
         new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
-                          iterations=state.iterations + 1)
-        return new, {"loss": loss, "squared_error": sq, "pwm_change": du}
+                          iterations=state.iterations + 1, key=key)
+        metrics = {"loss": loss, "squared_error": sq, "pwm_change": du}
+        if config.refine_transient_envs:
+            metrics["transient_squared_error"] = tsq
+        return new, metrics
 
     def init(actor_params, key: jax.Array) -> RefineState:
-        env_state = env.reset(jax.random.split(key, config.refine_envs))
+        key, reset_key = jax.random.split(key)
+        env_state = env.reset(jax.random.split(reset_key, config.refine_envs))
         return RefineState(actor=actor_params, opt_state=optimizer.init(actor_params), env_state=env_state,
-                           iterations=jnp.zeros((), jnp.int32))
+                           iterations=jnp.zeros((), jnp.int32), key=key)
 
     def chunk(state: RefineState) -> tuple[RefineState, dict]:
         state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    def loss_and_grad(actor_params, env_state):
-        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state)
+    def loss_and_grad(actor_params, env_state, key=None):
+        key = jax.random.PRNGKey(0) if key is None else key
+        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, key)
         return loss, grads
 
     return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad))

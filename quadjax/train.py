@@ -239,7 +239,8 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     return run_dir
 
 
-REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "pwm_change", *EVAL_FIELDS]
+REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "transient_squared_error", "pwm_change",
+                 *EVAL_FIELDS]
 
 
 def _best_actor(run_dir: Path, trainer, state) -> Any:

@@ -19,7 +19,9 @@ SHIPPED = ROOT / "policies" / "paper_hover.npz"
 
 
 def _setup(**changes):
-    config = load_preset("paper_hover").replace(refine_envs=8, refine_horizon=20, refine_chunk=2, **changes)
+    """The paper_hover task with a small refinement (no fresh-failure flights unless asked)."""
+    changes = {"refine_envs": 8, "refine_horizon": 20, "refine_chunk": 2, "refine_transient_envs": 0, **changes}
+    config = load_preset("paper_hover").replace(**changes)
     trainer = make_trainer(config)
     policy = Policy.load(SHIPPED)
     actor = actor_params_from_policy(policy, config.init_log_std)
@@ -45,6 +47,29 @@ def test_the_refinement_gradient_descends_its_loss():
     worse = jax.tree.map(lambda p, g: p + 1e-3 * g / norm, actor, grads)
     lower, higher = refiner.loss_and_grad(stepped, state.env_state)[0], refiner.loss_and_grad(worse, state.env_state)[0]
     assert float(lower) < float(loss) < float(higher)
+
+
+def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
+    """The transient term: fresh failures, plain squared error (the Huber cap leaves it alone),
+    and its gradient still descends the whole loss."""
+    key = jax.random.PRNGKey(3)
+    parts = {}
+    for huber in (0.01, 1.0):
+        for transient in (0, 8):
+            config, trainer, _, actor, act = _setup(refine_huber=huber, refine_transient_envs=transient,
+                                                    refine_transient_horizon=60)
+            refiner = make_refiner(config, trainer.env, act)
+            state = refiner.init(actor, jax.random.PRNGKey(0))
+            parts[huber, transient] = float(refiner.loss_and_grad(actor, state.env_state, key)[0])
+    added = {huber: parts[huber, 8] - parts[huber, 0] for huber in (0.01, 1.0)}
+    assert added[0.01] > 0
+    np.testing.assert_allclose(added[0.01], added[1.0], rtol=1e-4)
+    assert parts[0.01, 0] != parts[1.0, 0]  # while the continuing flights' term does depend on the cap
+
+    loss, grads = refiner.loss_and_grad(actor, state.env_state, key)
+    norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
+    stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
+    assert float(refiner.loss_and_grad(stepped, state.env_state, key)[0]) < float(loss)
 
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
