@@ -16,8 +16,9 @@ the copy is checked against the library's own deterministic action on a few obse
 Trainers, each in its own process (peak memory = that process's maximum resident set, from
 `os.wait4`), each with the same wall-clock budget:
 
-1. quadjax: `quadjax.trainer` with the default preset, unchanged: SAC, and a crash-free checked
-   policy refined for the preset's `refine_iterations` steps (`quadjax.refine`, on the clock) and checked again.
+1. quadjax: `quadjax.trainer` with the default preset, unchanged: SAC, and a checked policy with
+   at most REFINE_MAX_CRASHES crashing seeds refined for the preset's `refine_iterations` steps
+   (`quadjax.refine`, on the clock) and checked again.
 2. Brax SAC: `brax.training.agents.sac.train` on `QuadrotorEnv` with
    `wrap_env_fn=quadjax.wrappers.wrap_for_training`; settings in BRAX_SAC below.
 3. SBX SAC (Stable-Baselines-Jax) through `quadjax.gymnasium_env.QuadrotorGymEnv`.
@@ -74,12 +75,15 @@ BRAX_SAC = dict(num_envs=128, batch_size=256, grad_updates_per_step=16, learning
 # entropy, 256x256 networks), with RL Zoo's usual 10,000 random warm-up steps.
 SB3_SAC = dict(learning_rate=3e-4, buffer_size=1_000_000, learning_starts=10_000, batch_size=256, tau=0.005,
                gamma=0.99, train_freq=1, gradient_steps=1, net_arch=(256, 256))
+REFINE_MAX_CRASHES = 3
+"""quadjax refines a checked SAC policy with at most this many crashing check seeds (of 100)."""
 TINY = dict(brax=dict(num_envs=4, batch_size=16, grad_updates_per_step=1, min_replay_size=16, max_replay_size=4096,
                       hidden_layer_sizes=(8, 8), num_eval_envs=2, epoch_steps=4),
             sb3=dict(learning_starts=20, batch_size=16, buffer_size=10_000, net_arch=(8, 8)),
             quadjax=dict(num_envs=8, chunk_steps=5, updates_per_step=1, batch_size=16, buffer_size=4096,
                          learning_starts=1, actor_hidden=(8, 8), critic_hidden=(8, 8, 8), refine_iterations=2,
-                         refine_chunk=1, refine_envs=4, refine_horizon=5))
+                         refine_chunk=1, refine_envs=4, refine_horizon=5,
+                         refine_transient_envs=2, refine_transient_horizon=5))
 
 
 # ============================================================================ worker side
@@ -189,8 +193,9 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
             actor = trainer.policy_params(state)  # what the trainer exports (the actor's moving average)
             if clock.check(export(actor), steps, updates):
                 break
-            # The default pipeline refines a flying SAC policy through the simulator (on the clock).
-            if config.refine_iterations and clock.history[-1]["crashes"] == 0:
+            # The default pipeline refines SAC's policy through the simulator (on the clock); a policy
+            # that crashes from a few starts is worth it (the refinement's fresh failures repair those).
+            if config.refine_iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
                 refined = refine_params(trainer, actor, config.refine_iterations, config.seed, refiner_cache)
                 if clock.check(export(refined), steps, updates):
                     break

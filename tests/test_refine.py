@@ -74,7 +74,7 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     config = tiny_config(total_steps=40, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
-                         refine_horizon=5)
+                         refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5)
     run = train(config, run_dir=tmp_path / "run", progress=False)
     with (run / "refine.csv").open() as f:
         rows = list(csv.DictReader(f))
