@@ -82,13 +82,17 @@ class EnvConfig:
     """Rotors (SPEC numbering 1..4) one of which fails at reset, drawn uniformly.
     (1,) is the paper; (1, 2, 3, 4) any rotor; () no failure."""
     trajectories: tuple[str, ...] = ("hover",)
-    """Goal trajectories drawn uniformly at reset: SPEC maneuvers and/or "random"."""
+    """Goal trajectories drawn uniformly at reset: SPEC maneuvers, "random" and/or "curve"."""
     wind_range: tuple[float, float] = (0.0, 0.0)
     """Wind level V (m/s) drawn uniformly in this range at reset (SPEC section 5 gusts)."""
     random_radius: float = 1.0
     """Radius (m) of the ball the random waypoints are drawn in."""
     random_segment_time: tuple[float, float] = (2.0, 4.0)
     """Duration range (s) of each leg of the random trajectory."""
+    curve_rate: tuple[float, float] = (0.15, 0.45)
+    """Range of the rate w (rad/s) of the "curve" trajectory (the SPEC circles: 0.314)."""
+    curve_amplitude: float = 1.0
+    """Largest first-harmonic amplitude (m) per axis of the "curve" trajectory (second: half)."""
     episode_length: int | None = 1000
     """Steps per episode: 1000 (10 s) for training, 4000 (40 s) for evaluation.
     None: no time limit of the env's own, for Brax's EpisodeWrapper to impose one
@@ -141,7 +145,10 @@ class EnvConfig:
             raise ValueError(
                 f"EnvConfig.random_segment_time must satisfy 0 < low <= high, got {self.random_segment_time}"
             )
-        positive = ("random_radius", "action_scale", "crash_distance", "reward_distance_scale",
+        w0, w1 = self.curve_rate
+        if not (0.0 < w0 <= w1):
+            raise ValueError(f"EnvConfig.curve_rate must satisfy 0 < low <= high, got {self.curve_rate}")
+        positive = ("random_radius", "curve_amplitude", "action_scale", "crash_distance", "reward_distance_scale",
                     "reward_smoothness_divisor")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -314,7 +321,8 @@ class QuadrotorEnv(Env):
 
         kind = jax.random.choice(keys[3], self._kinds) if trajectory_kind is None else trajectory_kind
         random_traj = trajectories.random_waypoint_trajectory(keys[4], cfg.random_radius, cfg.random_segment_time)
-        traj = random_traj.replace(kind=jnp.asarray(kind, jnp.int32))
+        curve = trajectories.random_curve(jax.random.fold_in(keys[4], 1), cfg.curve_rate, cfg.curve_amplitude)
+        traj = random_traj.replace(kind=jnp.asarray(kind, jnp.int32), **curve)
 
         if wind_level is None:
             wind_level = jax.random.uniform(keys[5], (), minval=cfg.wind_range[0], maxval=cfg.wind_range[1])

@@ -20,17 +20,10 @@ spin-up after the failure from a few starts would keep crashing there. With
 `refine_transient_envs > 0` each step also flies that many fresh failures for
 `refine_transient_horizon` steps and adds the same mean with the plain squared error
 (no Huber cap, so a vehicle drifting off weighs in proportion). Measured on a SAC policy
-whose hover check had 2 crashing seeds: refining the continuing flights alone (even with
-the squared error) left 1 of 128 evaluation seeds crashing; 4 s windows that each start at a
-failure took it to 0 within 50 steps, and refining the hover afterwards alone brought the
-crash back.
-The task is the training config's own (rotors, goals, wind, start states, vehicle
-randomisation), with `refine_episode_length`-step episodes.
-
-Only the actor's weights change; the exported policy has the same format.
-`make_refiner` builds the jitted step (`refine_chunk` iterations in one `lax.scan`).
-`train.py` runs it after SAC when `refine_iterations > 0`; `python -m quadjax.refine`
-refines an existing run or policy file.
+whose hover check had 2 crashing seeds (both diverging 1.4-4.4 s after the failure):
+refining the continuing flights alone, even with the squared error, left 1 of 128
+evaluation seeds crashing; with 64 fresh failures of 3 s per step every evaluation from
+step 100 on was crash-free, and the hover check passed (0 of 100, worst 0.056 m).
 """
 
 from __future__ import annotations

@@ -1,8 +1,10 @@
 """Goal trajectories and wind of SPEC section 5, as pure functions of time.
 
 A trajectory is a small pytree (`Trajectory`): an integer `kind` indexing
-`TRAJECTORY_NAMES` and, for the random-waypoint kind used in training, its
-waypoints. `goal_position(traj, t)` evaluates any kind (a select over all of them), so
+`TRAJECTORY_NAMES` and, for the two random kinds used in training, their draws:
+"random" (waypoints joined by smoothstep legs: the goal stops at each one) and "curve"
+(two harmonics of one random rate per axis: the goal keeps moving, as on the SPEC
+circles and saddle). `goal_position(traj, t)` evaluates any kind (a select over all of them), so
 a vmapped batch may mix kinds. Positions are world NED (m); altitude is -z.
 """
 
@@ -22,6 +24,7 @@ __all__ = [
     "trajectory_index",
     "make_trajectory",
     "random_waypoint_trajectory",
+    "random_curve",
     "goal_position",
     "goal_components",
     "end_time",
@@ -32,8 +35,8 @@ __all__ = [
 
 MANEUVERS = ("hover", "land", "circle_xy", "circle_yz", "saddle")
 """The evaluation maneuvers of SPEC section 5, in its order."""
-TRAJECTORY_NAMES = MANEUVERS + ("random",)
-"""Every trajectory kind; "random" is the training waypoint generator."""
+TRAJECTORY_NAMES = MANEUVERS + ("random", "curve")
+"""Every trajectory kind; "random" and "curve" are the training generators."""
 HOLD_TIME = 5.0
 """Maneuvers hold the goal at the origin for t < HOLD_TIME (s)."""
 CIRCLE_RADIUS = 1.0
@@ -54,6 +57,13 @@ class Trajectory:
     kind: jax.Array
     waypoints: jax.Array
     segment_time: jax.Array
+    curve: jax.Array = struct.field(default_factory=lambda: jnp.zeros((4, 3)))
+    """"curve" kind: rows A1, phi1, A2, phi2 (m, rad) per axis of
+    p(t) = sum_h A_h (sin(h w tau + phi_h) - sin(phi_h)), tau = max(t - curve_hold, 0)."""
+    curve_rate: jax.Array = struct.field(default_factory=lambda: jnp.zeros(()))
+    """w of the "curve" kind (rad/s)."""
+    curve_hold: jax.Array = struct.field(default_factory=lambda: jnp.zeros(()))
+    """Time (s) the "curve" goal holds the origin before it moves."""
 
 
 def trajectory_index(name: str) -> int:
@@ -88,6 +98,22 @@ def random_waypoint_trajectory(
     points = jnp.concatenate([jnp.zeros((1, 3)), direction * dist], axis=0)
     leg = jax.random.uniform(k_time, (), minval=segment_time[0], maxval=segment_time[1])
     return Trajectory(kind=jnp.asarray(trajectory_index("random"), jnp.int32), waypoints=points, segment_time=leg)
+
+
+def random_curve(key: jax.Array, rate: tuple[float, float] = (0.15, 0.45), amplitude: float = 1.0) -> dict:
+    """The draws of a "curve" path (fields of `Trajectory`): per axis, a first harmonic of
+    amplitude U(-amplitude, amplitude) m and a second of U(-amplitude / 2, amplitude / 2) m,
+    phases U(0, 2 pi), one rate w ~ U(rate) rad/s, and a hold at the origin of U(0, 5) s.
+    The family holds circles and saddles of random size, plane, rate and direction: the goal
+    keeps moving for a whole episode, which the waypoint paths (stopping at each waypoint)
+    never ask of the policy."""
+    k_a1, k_a2, k_phase, k_rate, k_hold = jax.random.split(key, 5)
+    a1 = jax.random.uniform(k_a1, (3,), minval=-amplitude, maxval=amplitude)
+    a2 = jax.random.uniform(k_a2, (3,), minval=-0.5 * amplitude, maxval=0.5 * amplitude)
+    phase = jax.random.uniform(k_phase, (2, 3), minval=0.0, maxval=2.0 * math.pi)
+    return {"curve": jnp.stack([a1, phase[0], a2, phase[1]]),
+            "curve_rate": jax.random.uniform(k_rate, (), minval=rate[0], maxval=rate[1]),
+            "curve_hold": jax.random.uniform(k_hold, (), minval=0.0, maxval=HOLD_TIME)}
 
 
 # pi/2 in three parts for a Cody-Waite argument reduction: n * _PIO2[0] is exact for |n| < 2**16.
@@ -149,11 +175,17 @@ def goal_components(traj: Trajectory, t: jax.Array) -> tuple[jax.Array, jax.Arra
         stop = jax.lax.select_n(i, *(wp[j + 1, c] for j in range(n - 1)))
         random.append(start + smooth * (stop - start))
 
-    # One entry per kind, in TRAJECTORY_NAMES order: hover, land, circle_xy, circle_yz, saddle, random.
+    # Curve: two harmonics per axis, shifted so that the goal starts at the origin.
+    cv = traj.curve.astype(dtype)
+    phase = traj.curve_rate.astype(dtype) * jnp.maximum(t - traj.curve_hold.astype(dtype), 0.0)
+    curve = [cv[0, c] * (_sincos(phase + cv[1, c])[0] - _sincos(cv[1, c])[0])
+             + cv[2, c] * (_sincos(2.0 * phase + cv[3, c])[0] - _sincos(cv[3, c])[0]) for c in range(3)]
+
+    # One entry per kind, in TRAJECTORY_NAMES order: hover, land, circle_xy, circle_yz, saddle, random, curve.
     cases = (
-        (zero, zero, sin_a, zero, sin_a, random[0]),
-        (zero, zero, one_minus_cos, sin_a, one_minus_cos, random[1]),
-        (zero, land_z, zero, -one_minus_cos, saddle_z, random[2]),
+        (zero, zero, sin_a, zero, sin_a, random[0], curve[0]),
+        (zero, zero, one_minus_cos, sin_a, one_minus_cos, random[1], curve[1]),
+        (zero, land_z, zero, -one_minus_cos, saddle_z, random[2], curve[2]),
     )
     kind = jnp.clip(traj.kind, 0, len(TRAJECTORY_NAMES) - 1)  # as lax.switch clamps its index
     return tuple(jax.lax.select_n(kind, *(jnp.asarray(v, dtype) for v in comp)) for comp in cases)

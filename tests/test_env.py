@@ -510,3 +510,24 @@ def test_env_runs_in_a_scan_under_x64(x64):
     out = rollout(ENV, s0, jnp.zeros((T, 4), jnp.float32))
     assert out.obs.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(out.obs)))
     assert out.pipeline_state.quad.position.dtype == jnp.float64
+
+
+def test_random_curve_holds_then_keeps_moving_and_contains_the_spec_circle():
+    dt = 1e-2
+    t = jnp.arange(0.0, 40.0, dt)
+    base = trajectories.make_trajectory("hover").replace(kind=jnp.asarray(trajectories.trajectory_index("curve")))
+    for seed in range(5):
+        traj = base.replace(**trajectories.random_curve(jax.random.PRNGKey(seed), rate=(0.15, 0.45), amplitude=1.0))
+        g = np.asarray(_goal(traj, t), np.float64)
+        hold = float(traj.curve_hold)
+        assert 0.0 <= hold <= trajectories.HOLD_TIME and 0.15 <= float(traj.curve_rate) <= 0.45
+        np.testing.assert_allclose(g[t < hold], 0.0, atol=1e-6)
+        # Bounded by the amplitudes: |A1| <= 1 and |A2| <= 0.5 per axis, each term moving at most 2 |A|.
+        assert np.all(np.abs(g) <= 3.0 + 1e-5)
+        speed = np.linalg.norm(np.diff(g, axis=0) / dt, axis=1)
+        assert speed[t[1:] > hold + 1.0].mean() > 0.05, "the goal keeps moving once the curve has started"
+    # circle_xy of SPEC section 5 is the member A1 = (1, 1, 0), phases (0, -pi/2), w = omega_c, hold 5 s.
+    circle = base.replace(curve=jnp.asarray([[1.0, 1.0, 0.0], [0.0, -np.pi / 2, 0.0], [0.0] * 3, [0.0] * 3]),
+                          curve_rate=jnp.asarray(trajectories.CIRCLE_RATE), curve_hold=jnp.asarray(5.0))
+    spec_circle = _goal(trajectories.make_trajectory("circle_xy"), t)
+    np.testing.assert_allclose(np.asarray(_goal(circle, t)), np.asarray(spec_circle), atol=2e-5)
