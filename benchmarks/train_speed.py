@@ -141,6 +141,7 @@ def main() -> None:
         f"Machine: {machine_description()}",
         f"Command: `python benchmarks/train_speed.py --preset {args.preset} --max_minutes {args.max_minutes:g}"
         f" --check_every {args.check_every}" + (f" --refine {args.refine}" if args.refine else "")
+        + (f" --refine_max_crashes {args.refine_max_crashes}" if args.refine and args.refine_max_crashes else "")
         + (f" --set {' '.join(args.set)}" if args.set else "") + "`",
         f"XLA_FLAGS: `{os.environ.get('XLA_FLAGS', '')}`",
         "",
