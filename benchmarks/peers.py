@@ -83,7 +83,7 @@ TINY = dict(brax=dict(num_envs=4, batch_size=16, grad_updates_per_step=1, min_re
             quadjax=dict(num_envs=8, chunk_steps=5, updates_per_step=1, batch_size=16, buffer_size=4096,
                          learning_starts=1, actor_hidden=(8, 8), critic_hidden=(8, 8, 8), refine_iterations=2,
                          refine_chunk=1, refine_envs=4, refine_horizon=5,
-                         refine_transient_envs=2, refine_transient_horizon=5))
+                         refine_transient_envs=0))
 
 
 # ============================================================================ worker side

@@ -52,24 +52,24 @@ def test_the_refinement_gradient_descends_its_loss():
 def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     """The transient term: fresh failures, plain squared error (the Huber cap leaves it alone),
     and its gradient still descends the whole loss."""
-    key = jax.random.PRNGKey(3)
-    parts = {}
+    base, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    key, env_state, parts = jax.random.PRNGKey(3), None, {}
     for huber in (0.01, 1.0):
-        for transient in (0, 8):
-            config, trainer, _, actor, act = _setup(refine_huber=huber, refine_transient_envs=transient,
-                                                    refine_transient_horizon=60)
+        for transient in (0, 4):
+            config = base.replace(refine_huber=huber, refine_transient_envs=transient, refine_transient_horizon=30)
             refiner = make_refiner(config, trainer.env, act)
-            state = refiner.init(actor, jax.random.PRNGKey(0))
-            parts[huber, transient] = float(refiner.loss_and_grad(actor, state.env_state, key)[0])
-    added = {huber: parts[huber, 8] - parts[huber, 0] for huber in (0.01, 1.0)}
+            if env_state is None:
+                env_state = refiner.init(actor, jax.random.PRNGKey(0)).env_state
+            parts[huber, transient] = float(refiner.loss_and_grad(actor, env_state, key)[0])
+    added = {huber: parts[huber, 4] - parts[huber, 0] for huber in (0.01, 1.0)}
     assert added[0.01] > 0
     np.testing.assert_allclose(added[0.01], added[1.0], rtol=1e-4)
     assert parts[0.01, 0] != parts[1.0, 0]  # while the continuing flights' term does depend on the cap
 
-    loss, grads = refiner.loss_and_grad(actor, state.env_state, key)
+    loss, grads = refiner.loss_and_grad(actor, env_state, key)
     norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
     stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
-    assert float(refiner.loss_and_grad(stepped, state.env_state, key)[0]) < float(loss)
+    assert float(refiner.loss_and_grad(stepped, env_state, key)[0]) < float(loss)
 
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
