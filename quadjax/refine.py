@@ -24,6 +24,14 @@ whose hover check had 2 crashing seeds (both diverging 1.4-4.4 s after the failu
 refining the continuing flights alone, even with the squared error, left 1 of 128
 evaluation seeds crashing; with 64 fresh failures of 3 s per step every evaluation from
 step 100 on was crash-free, and the hover check passed (0 of 100, worst 0.056 m).
+
+The task is the training config's own (rotors, goals, wind, start states, vehicle
+randomisation), with `refine_episode_length`-step episodes.
+
+Only the actor's weights change; the exported policy has the same format.
+`make_refiner` builds the jitted step (`refine_chunk` iterations in one `lax.scan`).
+`train.py` runs it after SAC when `refine_iterations > 0`; `python -m quadjax.refine`
+refines an existing run or policy file.
 """
 
 from __future__ import annotations

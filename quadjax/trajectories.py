@@ -58,8 +58,9 @@ class Trajectory:
     waypoints: jax.Array
     segment_time: jax.Array
     curve: jax.Array = struct.field(default_factory=lambda: jnp.zeros((4, 3)))
-    """"curve" kind: rows A1, phi1, A2, phi2 (m, rad) per axis of
-    p(t) = sum_h A_h (sin(h w tau + phi_h) - sin(phi_h)), tau = max(t - curve_hold, 0)."""
+    """"curve" kind: rows c1, s1, c2, s2 (m) per axis of
+    p(t) = sum_h c_h sin(h w tau) + s_h (cos(h w tau) - 1), tau = max(t - curve_hold, 0),
+    that is A_h (sin(h w tau + phi_h) - sin(phi_h)) with c_h = A_h cos(phi_h), s_h = A_h sin(phi_h)."""
     curve_rate: jax.Array = struct.field(default_factory=lambda: jnp.zeros(()))
     """w of the "curve" kind (rad/s)."""
     curve_hold: jax.Array = struct.field(default_factory=lambda: jnp.zeros(()))
@@ -111,7 +112,8 @@ def random_curve(key: jax.Array, rate: tuple[float, float] = (0.15, 0.45), ampli
     a1 = jax.random.uniform(k_a1, (3,), minval=-amplitude, maxval=amplitude)
     a2 = jax.random.uniform(k_a2, (3,), minval=-0.5 * amplitude, maxval=0.5 * amplitude)
     phase = jax.random.uniform(k_phase, (2, 3), minval=0.0, maxval=2.0 * math.pi)
-    return {"curve": jnp.stack([a1, phase[0], a2, phase[1]]),
+    rows = [a1 * jnp.cos(phase[0]), a1 * jnp.sin(phase[0]), a2 * jnp.cos(phase[1]), a2 * jnp.sin(phase[1])]
+    return {"curve": jnp.stack(rows),
             "curve_rate": jax.random.uniform(k_rate, (), minval=rate[0], maxval=rate[1]),
             "curve_hold": jax.random.uniform(k_hold, (), minval=0.0, maxval=HOLD_TIME)}
 
@@ -175,11 +177,11 @@ def goal_components(traj: Trajectory, t: jax.Array) -> tuple[jax.Array, jax.Arra
         stop = jax.lax.select_n(i, *(wp[j + 1, c] for j in range(n - 1)))
         random.append(start + smooth * (stop - start))
 
-    # Curve: two harmonics per axis, shifted so that the goal starts at the origin.
+    # Curve: two harmonics per axis, shifted so that the goal starts at the origin (one sincos each).
     cv = traj.curve.astype(dtype)
     phase = traj.curve_rate.astype(dtype) * jnp.maximum(t - traj.curve_hold.astype(dtype), 0.0)
-    curve = [cv[0, c] * (_sincos(phase + cv[1, c])[0] - _sincos(cv[1, c])[0])
-             + cv[2, c] * (_sincos(2.0 * phase + cv[3, c])[0] - _sincos(cv[3, c])[0]) for c in range(3)]
+    (sin1, cos1), (sin2, cos2) = _sincos(phase), _sincos(2.0 * phase)
+    curve = [cv[0, c] * sin1 + cv[1, c] * (cos1 - 1.0) + cv[2, c] * sin2 + cv[3, c] * (cos2 - 1.0) for c in range(3)]
 
     # One entry per kind, in TRAJECTORY_NAMES order: hover, land, circle_xy, circle_yz, saddle, random, curve.
     cases = (

@@ -526,8 +526,9 @@ def test_random_curve_holds_then_keeps_moving_and_contains_the_spec_circle():
         assert np.all(np.abs(g) <= 3.0 + 1e-5)
         speed = np.linalg.norm(np.diff(g, axis=0) / dt, axis=1)
         assert speed[t[1:] > hold + 1.0].mean() > 0.05, "the goal keeps moving once the curve has started"
-    # circle_xy of SPEC section 5 is the member A1 = (1, 1, 0), phases (0, -pi/2), w = omega_c, hold 5 s.
-    circle = base.replace(curve=jnp.asarray([[1.0, 1.0, 0.0], [0.0, -np.pi / 2, 0.0], [0.0] * 3, [0.0] * 3]),
+    # circle_xy of SPEC section 5 is the member A1 = (1, 1, 0), phases (0, -pi/2), w = omega_c, hold 5 s:
+    # c1 = A1 cos(phi1) = (1, 0, 0), s1 = A1 sin(phi1) = (0, -1, 0).
+    circle = base.replace(curve=jnp.asarray([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0] * 3, [0.0] * 3]),
                           curve_rate=jnp.asarray(trajectories.CIRCLE_RATE), curve_hold=jnp.asarray(5.0))
     spec_circle = _goal(trajectories.make_trajectory("circle_xy"), t)
     np.testing.assert_allclose(np.asarray(_goal(circle, t)), np.asarray(spec_circle), atol=2e-5)
