@@ -68,8 +68,8 @@ from flax import struct
 from quadjax import dynamics
 from quadjax.params import QuadParams, make_params
 
-__all__ = ["Equilibrium", "solve_equilibrium", "BaselineConfig", "BaselineController", "RelaxedHoverState",
-           "make_baseline", "linearize", "dlqr"]
+__all__ = ["Equilibrium", "solve_equilibrium", "relaxed_hover_pwm", "BaselineConfig", "BaselineController",
+           "RelaxedHoverState", "make_baseline", "linearize", "dlqr"]
 
 _UP = np.array([0.0, 0.0, -1.0])  # world up in NED
 
@@ -197,6 +197,26 @@ def solve_equilibrium(params: QuadParams | None = None, failed_rotor: int = 1, o
                      residual=r, failed_rotor=failed_rotor, opposite_ratio=opposite_ratio)
     object.__setattr__(eq, "_pwm", speeds / float(params.w_max))
     return eq
+
+
+def relaxed_hover_pwm(params: QuadParams | None = None, failed_rotor: int = 1,
+                      ratios: tuple[float, ...] = tuple(i / 20 for i in range(21))) -> tuple[float, float]:
+    """The thrust margin of a vehicle on three rotors: over the relaxed hovers with the
+    opposite rotor at each of `ratios` of a neighbour's thrust, the smallest highest rotor
+    PWM, and its ratio. Above 1: no relaxed hover tried fits under w_max, so no controller
+    can hold this vehicle still (a necessary condition, not a sufficient one: it says
+    nothing of stability). Ratios whose equilibrium does not converge are skipped; (inf,
+    nan) if none does."""
+    params = params or make_params("paper")
+    unbounded = params.replace(w_max=1e9)  # solve without the speed check, compare with w_max after
+    best = (float("inf"), float("nan"))
+    for ratio in ratios:
+        try:
+            eq = solve_equilibrium(unbounded, failed_rotor, ratio)
+        except RuntimeError:
+            continue
+        best = min(best, (float(np.max(eq.rotor_speed)) / float(params.w_max), float(ratio)))
+    return best
 
 
 def _reduced_derivative(params: QuadParams, failed_rotor: int, x: jax.Array, w_cmd: jax.Array,

@@ -83,13 +83,16 @@ class Refiner(NamedTuple):
     init: Callable[[Any, jax.Array], RefineState]
     chunk: Callable[[RefineState], tuple[RefineState, dict]]
     loss_and_grad: Callable[[Any, Any], tuple[jax.Array, Any]]
+    loss_terms: Callable[[Any, Any], dict]
 
 
 def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]) -> Refiner:
     """`init(actor_params, key) -> RefineState`; `chunk(state) -> (state, metrics)`, which runs
     `refine_chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
-    change| per step; `loss_and_grad(actor_params, env_state)`: one window's loss and its
-    gradient. All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
+    change| per step; `loss_and_grad(actor_params, env_state, key)`: one window's loss and its
+    gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
+    continuing-flight (Huber) and fresh-failure (plain) squared errors, without the gradient.
+    All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
     exported behaviour (`trainer.deterministic_action`)."""
     env = refine_env(config, base)
     optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
@@ -148,7 +151,13 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, key)
         return loss, grads
 
-    return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad))
+    def loss_terms(actor_params, env_state, key=None) -> dict:
+        key = jax.random.PRNGKey(0) if key is None else key
+        loss, (_, sq, _, tsq) = window(actor_params, env_state, key)
+        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq}
+
+    return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad),
+                   loss_terms=jax.jit(loss_terms))
 
 
 def trainer_refiner(trainer: Any) -> Refiner:

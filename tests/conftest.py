@@ -16,9 +16,11 @@ if os.environ.get("QUADJAX_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimizat
         "XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
-# A persistent compilation cache shared by this test session and the subprocesses it
-# starts: the trainer tests compile the same programs in several processes (a run, the
-# same run killed and resumed), which then compile once.
+# A persistent compilation cache shared by this test session, its xdist workers (pytest
+# loads this file in the controller before it starts them, and they inherit the
+# environment) and the subprocesses the tests start: the trainer tests compile the same
+# programs in several processes (a run, the same run killed and resumed), which then
+# compile once.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     import tempfile
 
@@ -51,3 +53,14 @@ def _no_x64_leak():
     assert jnp.zeros(()).dtype == jnp.float32, "x64 leaked into this test from an earlier one"
     yield
     assert jnp.zeros(()).dtype == jnp.float32, "this test left x64 enabled"
+
+
+# Files measured slowest (pytest --durations), started first: with xdist's file-by-file
+# scheduling a slow file left to the end runs alone on one worker while the others idle.
+SLOW_FILES_FIRST = ("test_train.py", "test_notebooks.py", "test_refine.py", "test_peers.py", "test_gym.py",
+                    "test_brax_interop.py", "test_robust.py", "test_eval.py")
+
+
+def pytest_collection_modifyitems(items: list) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order inside a file is kept

@@ -68,3 +68,16 @@ def test_baseline_holds_hover_after_rotor_1_fails():
     pwm = np.asarray(run.record.pwm)[:, 0]
     assert np.all(pwm[:, 0] == 0.0)  # the failed rotor stays at zero
     assert np.asarray(run.record.position)[-1, 0] == pytest.approx(np.zeros(3), abs=0.1)
+
+
+def test_relaxed_hover_pwm_measures_the_thrust_margin_on_three_rotors():
+    from quadjax.baseline import relaxed_hover_pwm
+    from quadjax.randomization import scale_params
+
+    nominal = make_params("paper")
+    pwm, ratio = relaxed_hover_pwm(nominal)
+    assert 0.6 < pwm < 0.9 and 0.0 <= ratio <= 1.0
+    # Heavier and weaker: the fastest rotor needs nearly all of w_max (the worst corner of the robust box).
+    corner = scale_params(nominal, {"mass": 1.2, "k_thrust": 0.8, "k_torque": 0.8, "k_yaw": 2.0})
+    assert 0.99 < relaxed_hover_pwm(corner)[0] < 1.0
+    assert relaxed_hover_pwm(scale_params(nominal, {"mass": 1.2, "k_thrust": 0.8}), ratios=(0.0,))[0] > 1.0

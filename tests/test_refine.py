@@ -51,25 +51,32 @@ def test_the_refinement_gradient_descends_its_loss():
 
 def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     """The transient term: fresh failures, plain squared error (the Huber cap leaves it alone),
-    and its gradient still descends the whole loss."""
+    added to the loss; and its gradient still descends the whole loss."""
     base, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
-    key, env_state, parts = jax.random.PRNGKey(3), None, {}
+    key, env_state, terms, refiners = jax.random.PRNGKey(3), None, {}, {}
     for huber in (0.01, 1.0):
-        for transient in (0, 4):
-            config = base.replace(refine_huber=huber, refine_transient_envs=transient, refine_transient_horizon=30)
-            refiner = make_refiner(config, trainer.env, act)
-            if env_state is None:
-                env_state = refiner.init(actor, jax.random.PRNGKey(0)).env_state
-            parts[huber, transient] = float(refiner.loss_and_grad(actor, env_state, key)[0])
-    added = {huber: parts[huber, 4] - parts[huber, 0] for huber in (0.01, 1.0)}
-    assert added[0.01] > 0
-    np.testing.assert_allclose(added[0.01], added[1.0], rtol=1e-4)
-    assert parts[0.01, 0] != parts[1.0, 0]  # while the continuing flights' term does depend on the cap
+        config = base.replace(refine_huber=huber, refine_transient_envs=4, refine_transient_horizon=30)
+        refiners[huber] = make_refiner(config, trainer.env, act)
+        if env_state is None:
+            env_state = refiners[huber].init(actor, jax.random.PRNGKey(0)).env_state
+        terms[huber] = {k: float(v) for k, v in refiners[huber].loss_terms(actor, env_state, key).items()}
+    small, large = terms[0.01], terms[1.0]
+    assert small["transient_squared_error"] > 0
+    np.testing.assert_allclose(small["transient_squared_error"], large["transient_squared_error"], rtol=1e-5)
+    assert small["squared_error"] != large["squared_error"]  # while the continuing flights' term does depend on the cap
+    # The loss holds both terms (plus the small smoothness penalty, the same in both refiners).
+    for t in (small, large):
+        assert t["loss"] >= t["squared_error"] + t["transient_squared_error"] - 1e-6
+    # ... so the two losses differ by the continuing term alone (to float32 rounding of the loss: a few ulp)
+    np.testing.assert_allclose(large["loss"] - small["loss"], large["squared_error"] - small["squared_error"],
+                               rtol=0, atol=1e-6 * large["loss"])
 
+    refiner = refiners[0.01]
     loss, grads = refiner.loss_and_grad(actor, env_state, key)
+    np.testing.assert_allclose(float(loss), small["loss"], rtol=1e-5)
     norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
     stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
-    assert float(refiner.loss_and_grad(stepped, env_state, key)[0]) < float(loss)
+    assert float(refiner.loss_terms(stepped, env_state, key)["loss"]) < float(loss)
 
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
