@@ -203,10 +203,9 @@ def relaxed_hover_pwm(params: QuadParams | None = None, failed_rotor: int = 1,
                       ratios: tuple[float, ...] = tuple(i / 20 for i in range(21))) -> tuple[float, float]:
     """The thrust margin of a vehicle on three rotors: over the relaxed hovers with the
     opposite rotor at each of `ratios` of a neighbour's thrust, the smallest highest rotor
-    PWM, and its ratio. Above 1: no relaxed hover tried fits under w_max, so no controller
-    can hold this vehicle still (a necessary condition, not a sufficient one: it says
-    nothing of stability). Ratios whose equilibrium does not converge are skipped; (inf,
-    nan) if none does."""
+    PWM, and its ratio. Above 1: none of these relaxed hovers (equal neighbour thrusts)
+    fits under w_max. Below 1 says nothing of stability or of control authority beyond the
+    margin. Ratios whose equilibrium does not converge are skipped; (inf, nan) if none does."""
     params = params or make_params("paper")
     unbounded = params.replace(w_max=1e9)  # solve without the speed check, compare with w_max after
     best = (float("inf"), float("nan"))

@@ -146,14 +146,15 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
+    def default_key(key):
+        return jax.random.PRNGKey(0) if key is None else key
+
     def loss_and_grad(actor_params, env_state, key=None):
-        key = jax.random.PRNGKey(0) if key is None else key
-        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, key)
+        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, default_key(key))
         return loss, grads
 
     def loss_terms(actor_params, env_state, key=None) -> dict:
-        key = jax.random.PRNGKey(0) if key is None else key
-        loss, (_, sq, _, tsq) = window(actor_params, env_state, key)
+        loss, (_, sq, _, tsq) = window(actor_params, env_state, default_key(key))
         return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq}
 
     return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad),

@@ -77,7 +77,9 @@ def test_relaxed_hover_pwm_measures_the_thrust_margin_on_three_rotors():
     nominal = make_params("paper")
     pwm, ratio = relaxed_hover_pwm(nominal)
     assert 0.6 < pwm < 0.9 and 0.0 <= ratio <= 1.0
-    # Heavier and weaker: the fastest rotor needs nearly all of w_max (the worst corner of the robust box).
+    # Heavier and weaker (the mass, kT, kQ and k_yaw of the hardest corners of the robust box):
+    # the fastest rotor needs nearly all of w_max.
     corner = scale_params(nominal, {"mass": 1.2, "k_thrust": 0.8, "k_torque": 0.8, "k_yaw": 2.0})
     assert 0.99 < relaxed_hover_pwm(corner)[0] < 1.0
+    # On two rotors (ratio 0) each carries m g / 2: PWM^2 >= 2 u_h^2 x 1.2 / 0.8 = 1.01.
     assert relaxed_hover_pwm(scale_params(nominal, {"mass": 1.2, "k_thrust": 0.8}), ratios=(0.0,))[0] > 1.0
