@@ -16,6 +16,14 @@ an Adam step on the squared action error of a random batch. All of it is one `la
 (`quadjax.refine`).
 
     python -m quadjax.distill --teacher policies/paper_hover.npz --preset any_rotor_hover --out runs/distill
+
+The teacher may also be a controller with memory (a `quadjax.evaluation.Controller` for
+rotor 1, such as the relaxed-hover baseline, `--teacher baseline`): its memory is carried
+for every vehicle, fed the rotor-1 view of each observation whoever drives, and reset when
+the vehicle's episode restarts. The student only sees the observation, so it learns the
+teacher's action as a function of it (what the memory adds is averaged over).
+
+    python -m quadjax.distill --teacher baseline --preset robust --out runs/distill-baseline
 """
 
 from __future__ import annotations
@@ -82,12 +90,30 @@ class DistillState:
     cursor: jax.Array
     key: jax.Array
     iterations: jax.Array
+    teacher_state: Any = None
+    """The teacher's memory of every vehicle (None for a memoryless teacher)."""
+
+
+def _as_controller(teacher: Any) -> Any:
+    """A memoryless `teacher(obs) -> action` of one vehicle as a batch `Controller` (no memory)."""
+    if hasattr(teacher, "init") and hasattr(teacher, "step"):
+        return teacher
+
+    class _Memoryless:
+        def init(self, num: int) -> None:
+            return None
+
+        def step(self, state: None, obs: jax.Array) -> tuple[jax.Array, None]:
+            return jax.vmap(teacher)(obs), None
+    return _Memoryless()
 
 
 def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, teacher, obs_mean, obs_std):
     """(student actor module, init(key) -> DistillState, chunk(state) -> (state, metrics)), jitted.
 
-    `teacher(obs) -> action` is the rotor-1 policy on raw observations of one vehicle."""
+    `teacher` is the rotor-1 teacher: a policy `teacher(obs) -> action` on the raw observation
+    of one vehicle, or a `quadjax.evaluation.Controller` (`init(n)`, `step(memory, obs)` on
+    batches) whose memory is carried per vehicle and reset with its episode."""
     student = sac.Actor(hidden=config.student_hidden, action_size=4, init_log_std=task.init_log_std)
     train_env = wrap_for_training(env)
     # Adam with a cosine decay to 1% of lr over the run: the late steps fit the fine detail.
@@ -98,8 +124,17 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
         mean, _ = student.apply(params, (obs - obs_mean) / obs_std)
         return jnp.tanh(mean)
 
-    def teach(obs, rotor):
-        return jax.vmap(lambda o, k: action_from_rotor1(teacher(observation_to_rotor1(o, k)), k))(obs, rotor)
+    controller = _as_controller(teacher)
+
+    def teach(memory, obs, rotor):
+        action, memory = controller.step(memory, jax.vmap(observation_to_rotor1)(obs, rotor))
+        return jax.vmap(action_from_rotor1)(action, rotor), memory
+
+    def restart(memory, done):
+        """Fresh memory for the vehicles whose episode just restarted."""
+        fresh = controller.init(n)
+        return jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (old.ndim - 1)) > 0.5, new, old),
+                            fresh, memory)
 
     def init(key):
         k_net, k_env, k_loop = jax.random.split(key, 3)
@@ -108,23 +143,24 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
                             env_state=train_env.reset(jax.random.split(k_env, n)),
                             obs=jnp.zeros((cap, 22), jnp.float32), target=jnp.zeros((cap, 4), jnp.float32),
                             filled=jnp.zeros((), jnp.int32), cursor=jnp.zeros((), jnp.int32), key=k_loop,
-                            iterations=jnp.zeros((), jnp.int32))
+                            iterations=jnp.zeros((), jnp.int32), teacher_state=controller.init(n))
 
     def one(state: DistillState, _):
         key, k_mix, k_batch = jax.random.split(state.key, 3)
         beta = jnp.clip(1.0 - state.iterations / max(config.beta_iterations, 1), 0.0, 1.0)
 
         def env_step(carry, k):
-            env_state, obs_buf, tgt_buf, cursor = carry
+            env_state, memory, obs_buf, tgt_buf, cursor = carry
             obs = env_state.obs
-            target = teach(obs, env_state.info["failed_rotor"])
+            target, memory = teach(memory, obs, env_state.info["failed_rotor"])
             drive = jnp.where(jax.random.uniform(k, (n, 1)) < beta, target, act(state.student, obs))
             obs_buf = jax.lax.dynamic_update_slice(obs_buf, obs, (cursor, 0))
             tgt_buf = jax.lax.dynamic_update_slice(tgt_buf, target, (cursor, 0))
-            return (train_env.step(env_state, drive), obs_buf, tgt_buf, (cursor + n) % cap), None
+            env_state = train_env.step(env_state, drive)
+            return (env_state, restart(memory, env_state.done), obs_buf, tgt_buf, (cursor + n) % cap), None
 
-        carry = (state.env_state, state.obs, state.target, state.cursor)
-        (env_state, obs_buf, tgt_buf, cursor), _ = jax.lax.scan(
+        carry = (state.env_state, state.teacher_state, state.obs, state.target, state.cursor)
+        (env_state, memory, obs_buf, tgt_buf, cursor), _ = jax.lax.scan(
             env_step, carry, jax.random.split(k_mix, config.steps_per_iteration))
         filled = jnp.minimum(state.filled + n * config.steps_per_iteration, cap)
         idx = jax.random.randint(k_batch, (config.batch_size,), 0, filled)
@@ -137,7 +173,7 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
         crashed = jnp.mean(env_state.info["crashed"])
         new = DistillState(student=optax.apply_updates(state.student, updates), opt_state=opt_state,
                            env_state=env_state, obs=obs_buf, target=tgt_buf, filled=filled, cursor=cursor, key=key,
-                           iterations=state.iterations + 1)
+                           iterations=state.iterations + 1, teacher_state=memory)
         return new, {"loss": loss, "beta": beta, "crash_rate": crashed}
 
     def chunk(state):
@@ -155,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     import time
     from pathlib import Path
 
+    from quadjax.baseline import BaselineConfig, BaselineController
     from quadjax.config import load_preset
     from quadjax.export import export_policy
     from quadjax.inference import Policy, PolicyFileError
@@ -164,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     from quadjax.trainer import deterministic_action, make_trainer
 
     parser = argparse.ArgumentParser(prog="python -m quadjax.distill", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--teacher", required=True, help="exported rotor-1 policy (.npz)")
+    parser.add_argument("--teacher", required=True, help="exported rotor-1 policy (.npz), or 'baseline' for the "
+                        "relaxed-hover LQR (quadjax.baseline) designed for rotor 1")
     parser.add_argument("--preset", required=True, help="training preset that defines the task (its failed_rotors, "
                         "goals, wind, starts, vehicles) and the student's observation scaling")
     parser.add_argument("--out", required=True, help="output directory (distill.csv, distilled_policy.npz)")
@@ -179,17 +217,21 @@ def main(argv: list[str] | None = None) -> int:
         widths = tuple(int(w) for w in args.student_hidden.split(",") if w.strip())
         config = DistillConfig(iterations=args.iterations, student_hidden=widths, seed=args.seed,
                                beta_iterations=args.beta_iterations, lr=args.lr)
-        teacher_policy = Policy.load(args.teacher)
         params = make_params(task.param_preset)
         env = QuadrotorEnv(task.env_config(), params,
                            randomize_params=randomize_params if task.randomize_params else None)
-        # The teacher runs on its own networks and scaling; the student uses the task's scaling.
-        teacher_net = sac.Actor(hidden=tuple(int(w.shape[1]) for w in teacher_policy.weights[:-1]))
-        teacher_actor = actor_params_from_policy(teacher_policy, task.init_log_std)
-        t_mean, t_std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
+        if args.teacher == "baseline":
+            # The relaxed-hover LQR designed for rotor 1 of the nominal vehicle (a controller with memory).
+            teacher = BaselineController(params, BaselineConfig(failed_rotor=1))
+        else:
+            # The teacher runs on its own networks and scaling; the student uses the task's scaling.
+            teacher_policy = Policy.load(args.teacher)
+            teacher_net = sac.Actor(hidden=tuple(int(w.shape[1]) for w in teacher_policy.weights[:-1]))
+            teacher_actor = actor_params_from_policy(teacher_policy, task.init_log_std)
+            t_mean, t_std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
 
-        def teacher(obs):
-            return deterministic_action(teacher_net, teacher_actor, obs, t_mean, t_std)
+            def teacher(obs):
+                return deterministic_action(teacher_net, teacher_actor, obs, t_mean, t_std)
 
         student_task = task.replace(actor_hidden=widths)
         trainer = make_trainer(student_task)

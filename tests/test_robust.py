@@ -240,3 +240,30 @@ def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
     assert error(state.student) < 0.6 * error(first), (error(state.student), error(first))
     with pytest.raises(ValueError, match="buffer_size"):
         DistillConfig(num_envs=16, buffer_size=100)
+
+
+def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
+    """A teacher with memory (a `Controller`, like the baseline) keeps it per vehicle across
+    steps and starts afresh when the vehicle's episode restarts: a teacher that counts its
+    steps labels every state with the step's index within its own episode, never beyond."""
+    from quadjax.distill import DistillConfig, make_distiller
+
+    length = 30
+
+    class StepCounter:
+        def init(self, num):
+            return jnp.zeros((num,), jnp.float32)
+
+        def step(self, count, obs):
+            return jnp.broadcast_to((count / 100.0)[:, None], (obs.shape[0], 4)), count + 1.0
+
+    task = load_preset("any_rotor_hover")
+    env = QuadrotorEnv(task.env_config(length), make_params("paper"))
+    mean, std = jnp.zeros(22), jnp.ones(22)
+    config = DistillConfig(iterations=50, num_envs=8, steps_per_iteration=2, buffer_size=800, batch_size=16,
+                           chunk=50, beta_iterations=100_000, student_hidden=(8,))
+    _, init, chunk = make_distiller(task, config, env, StepCounter(), mean, std)
+    state, _ = chunk(init(jax.random.PRNGKey(0)))
+    labels = np.unique(np.round(np.asarray(state.target[:, 0]) * 100.0).astype(int))
+    # 100 steps of each vehicle: more than three 30-step episodes, so each index 0..29 is seen.
+    np.testing.assert_array_equal(labels, np.arange(length))
