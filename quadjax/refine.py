@@ -304,7 +304,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, PolicyFileError, TrainingDiverged, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(f"refined policy: {path}\nlog: {out / 'refine.csv'}")
+    print(f"refined policy: {path} (best evaluation), {out / 'refine_last_policy.npz'} (last iterate)\n"
+          f"log: {out / 'refine.csv'}")
     return 0
 
 

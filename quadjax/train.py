@@ -258,7 +258,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     """Refine `actor_params` through the simulator (`quadjax.refine`), evaluating every
     `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
     `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
-    the starting policy included, so refining never exports a worse-evaluated policy. `metadata`
+    the starting policy included, so refining never exports a worse-evaluated policy; and
+    `refine_last_policy.npz`, the last iterate (on a task where some evaluation vehicles
+    cannot be saved, the crash count stalls and the best stays early: judge the last one with
+    `quadjax.scenarios`). `metadata`
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     from quadjax.refine import trainer_refiner
 
@@ -307,6 +310,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
               f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
     _export(trainer, None, out, {**(metadata or {}), "refine_iterations": int(best["iteration"]),
                                  **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
+    last = rows[-1]
+    _export(trainer, None, run_dir / "refine_last_policy.npz",
+            {**(metadata or {}), "refine_iterations": int(last["iteration"]),
+             **{k: last[k] for k in EVAL_FIELDS if k in last}}, actor_params=jax.device_get(state.actor))
     return out
 
 

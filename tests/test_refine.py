@@ -91,6 +91,9 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     refined = Policy.load(run / "refined_policy.npz")
     assert int(refined.metadata["meta_refine_iterations"]) in (0, 2, 4)
     assert [w.shape for w in refined.weights] == [w.shape for w in Policy.load(run / "policy.npz").weights]
+    last = Policy.load(run / "refine_last_policy.npz")
+    assert int(last.metadata["meta_refine_iterations"]) == 4
+    assert float(last.metadata["meta_eval_return"]) == float(rows[-1]["eval_return"])
 
 
 def test_refine_cli_names_bad_inputs(tmp_path, capsys):
