@@ -267,3 +267,14 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
     labels = np.unique(np.round(np.asarray(state.target[:, 0]) * 100.0).astype(int))
     # 100 steps of each vehicle: more than three 30-step episodes, so each index 0..29 is seen.
     np.testing.assert_array_equal(labels, np.arange(length))
+
+
+def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle():
+    """policies/robust.npz through the NumPy inference module (a short version of the
+    scenarios report, eval/robust): a failure mid-flight with each rotor, and the saddle
+    in 5 m/s wind, without a crash."""
+    policy = Policy.load(ROOT / "policies" / "robust.npz")
+    cases = [Case("hover", failed_rotor=k, start="upset") for k in (1, 2, 3, 4)] + [Case("saddle", 5.0, failed_rotor=1)]
+    run = run_cases(numpy_controller(policy), cases, seeds=6, duration_s=10.0, record=0, seed=7)
+    assert [m["crashes"] for m in run.metrics] == [0] * len(cases), [c.label for c in run.cases]
+    assert max(m["rmse_worst"] for m in run.metrics[:4]) < 0.15

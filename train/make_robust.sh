@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Make the robust policy (policies/robust.npz) on the `robust` preset's task: DAgger from the
+# relaxed-hover baseline, then seven refinement stages through the simulator. These are the
+# commands that made the shipped file, one after the other (4,005 s, 67 min, of logged wall time on a 2-core CPU);
+# see policies/README.md. Usage: bash train/make_robust.sh [OUT_DIR]   (default runs/robust-make)
+set -euo pipefail
+out="${1:-runs/robust-make}"
+common="refine_horizon=300 refine_chunk=10"
+python -m quadjax.distill --teacher baseline --preset robust --out "$out/distill" \
+    --iterations 30000 --beta_iterations 10000
+# Stage 1: continuing flights and 64 fresh failures per step; keep its best evaluation.
+python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset robust --iterations 1200 \
+    --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
+    refine_eval_every=5 $common
+start="$out/stage1/refined_policy.npz"
+# Stages 2-7: continuing flights only, each from the last iterate of the stage before.
+stage=2
+for spec in "300 0.25" "600 0.25" "600 0.05" "600 0.05" "600 0.05" "600 0.05"; do
+    set -- $spec
+    python -m quadjax.refine --policy "$start" --preset robust --iterations "$1" --out "$out/stage$stage" \
+        --no_progress --set refine_transient_envs=0 refine_lr=5e-5 refine_envs=128 refine_eval_every=10 \
+        refine_huber="$2" $common
+    start="$out/stage$stage/refine_last_policy.npz"
+    stage=$((stage + 1))
+done
+echo "robust policy: $start"
