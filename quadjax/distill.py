@@ -40,6 +40,7 @@ from flax import struct
 from quadjax import sac
 from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv
+from quadjax.evaluation import jax_controller
 from quadjax.symmetry import action_from_rotor1, observation_to_rotor1
 from quadjax.wrappers import wrap_for_training
 
@@ -91,21 +92,15 @@ class DistillState:
     key: jax.Array
     iterations: jax.Array
     teacher_state: Any = None
-    """The teacher's memory of every vehicle (None for a memoryless teacher)."""
+    """The teacher's memory of every vehicle."""
 
 
 def _as_controller(teacher: Any) -> Any:
-    """A memoryless `teacher(obs) -> action` of one vehicle as a batch `Controller` (no memory)."""
+    """The teacher as a batch `Controller`: as it is if it has one's `init` and `step`; a
+    memoryless `teacher(obs) -> action` of one vehicle vmapped (`evaluation.jax_controller`)."""
     if hasattr(teacher, "init") and hasattr(teacher, "step"):
         return teacher
-
-    class _Memoryless:
-        def init(self, num: int) -> None:
-            return None
-
-        def step(self, state: None, obs: jax.Array) -> tuple[jax.Array, None]:
-            return jax.vmap(teacher)(obs), None
-    return _Memoryless()
+    return jax_controller(lambda obs, key: jax.vmap(teacher)(obs))
 
 
 def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, teacher, obs_mean, obs_std):
@@ -130,9 +125,10 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
         action, memory = controller.step(memory, jax.vmap(observation_to_rotor1)(obs, rotor))
         return jax.vmap(action_from_rotor1)(action, rotor), memory
 
+    fresh = controller.init(n)
+
     def restart(memory, done):
         """Fresh memory for the vehicles whose episode just restarted."""
-        fresh = controller.init(n)
         return jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (old.ndim - 1)) > 0.5, new, old),
                             fresh, memory)
 
@@ -143,7 +139,7 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, 
                             env_state=train_env.reset(jax.random.split(k_env, n)),
                             obs=jnp.zeros((cap, 22), jnp.float32), target=jnp.zeros((cap, 4), jnp.float32),
                             filled=jnp.zeros((), jnp.int32), cursor=jnp.zeros((), jnp.int32), key=k_loop,
-                            iterations=jnp.zeros((), jnp.int32), teacher_state=controller.init(n))
+                            iterations=jnp.zeros((), jnp.int32), teacher_state=fresh)
 
     def one(state: DistillState, _):
         key, k_mix, k_batch = jax.random.split(state.key, 3)

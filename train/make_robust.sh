@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Make the robust policy (policies/robust.npz) on the `robust` preset's task: DAgger from the
 # relaxed-hover baseline, then seven refinement stages through the simulator. These are the
-# commands that made the shipped file, one after the other (4,005 s, 67 min, of logged wall time on a 2-core CPU);
-# see policies/README.md. Usage: bash train/make_robust.sh [OUT_DIR]   (default runs/robust-make)
+# commands that made the shipped file (run there one by one, with other output directories; not
+# yet as this one script), one after the other: 4,005 s (67 min) of logged wall time on a 2-core
+# CPU; see policies/README.md. Usage: bash train/make_robust.sh [OUT_DIR]   (default runs/robust-make)
 set -euo pipefail
 out="${1:-runs/robust-make}"
 common="refine_horizon=300 refine_chunk=10"
