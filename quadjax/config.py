@@ -10,9 +10,11 @@ properties, never written back.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -65,6 +67,9 @@ class TrainConfig:
     """Draw the vehicle of every training episode from `quadjax.randomization.randomize_params`
     (mass, inertia, kT, kQ x U(0.8, 1.2), motor tau x U(0.7, 1.3), k_yaw x U(0.5, 2));
     the evaluations between chunks draw it the same way."""
+    param_corner_fraction: float = 0.0
+    """With `randomize_params`: the share of vehicles drawn at a corner of the randomisation
+    box instead (`randomize_params`' corner_fraction), to train on the corners scenario's vehicles."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -191,6 +196,13 @@ class TrainConfig:
             return self.crash_penalty_steps
         return math.ceil(1.0 / (1.0 - self.gamma))
 
+    def params_randomizer(self) -> Callable[[Any, Any], Any] | None:
+        """The vehicle randomiser of this task (`QuadrotorEnv(randomize_params=...)`), or None."""
+        if not self.randomize_params:
+            return None
+        from quadjax.randomization import randomize_params
+        return functools.partial(randomize_params, corner_fraction=self.param_corner_fraction)
+
     def env_config(self, episode_length: int | None = None) -> EnvConfig:
         """The training task as an EnvConfig."""
         return EnvConfig(
@@ -248,6 +260,9 @@ class TrainConfig:
         need(all(w >= 1 for w in self.critic_hidden) and len(self.critic_hidden) >= 1, "critic_hidden",
              "must be one or more positive widths")
         need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
+        need(0.0 <= self.param_corner_fraction <= 1.0, "param_corner_fraction", "must be in [0, 1]")
+        need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
+             "needs randomize_params = true")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
              "must be finite and >= 0")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")

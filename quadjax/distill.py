@@ -192,7 +192,6 @@ def main(argv: list[str] | None = None) -> int:
     from quadjax.export import export_policy
     from quadjax.inference import Policy, PolicyFileError
     from quadjax.params import make_params
-    from quadjax.randomization import randomize_params
     from quadjax.refine import actor_params_from_policy
     from quadjax.trainer import deterministic_action, make_trainer
 
@@ -215,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                                beta_iterations=args.beta_iterations, lr=args.lr)
         params = make_params(task.param_preset)
         env = QuadrotorEnv(task.env_config(), params,
-                           randomize_params=randomize_params if task.randomize_params else None)
+                           randomize_params=task.params_randomizer())
         if args.teacher == "baseline":
             # The relaxed-hover LQR designed for rotor 1 of the nominal vehicle (a controller with memory).
             teacher = BaselineController(params, BaselineConfig(failed_rotor=1))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 from quadjax.params import QuadParams
@@ -44,17 +45,24 @@ def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> Qu
     return params.replace(**changes)
 
 
-def randomize_params(key: jax.Array, params: QuadParams) -> QuadParams:
+def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float | jax.Array = 0.0) -> QuadParams:
     """One randomised vehicle (the robust preset's domain randomisation).
 
     Every factor is drawn independently and uniformly:
       mass, inertia (Ixx, Iyy, Izz scaled together), kT and kQ: U(0.8, 1.2);
       motor time constant tau_m: U(0.7, 1.3); yaw drag k_yaw: U(0.5, 2.0).
+    With probability `corner_fraction` the vehicle is instead a corner of that box: each
+    factor at its low or high end with probability 1/2, independently (the vehicles the
+    corners scenario flies, and the hardest to fly; 0, the default, never draws one).
     Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
     speeds of the reset follow the drawn vehicle, as its own trim would."""
     keys = jax.random.split(key, len(PARAM_SCALE_RANGES))
-    scales = {name: jax.random.uniform(k, (), minval=lo, maxval=hi)
-              for k, (name, (lo, hi)) in zip(keys, PARAM_SCALE_RANGES.items(), strict=True)}
+    corner_key, *end_keys = jax.random.split(jax.random.fold_in(key, 1), len(PARAM_SCALE_RANGES) + 1)
+    at_corner = jax.random.uniform(corner_key) < corner_fraction
+    scales = {}
+    for (name, (lo, hi)), k_uniform, k_end in zip(PARAM_SCALE_RANGES.items(), keys, end_keys, strict=True):
+        uniform = jax.random.uniform(k_uniform, (), minval=lo, maxval=hi)
+        scales[name] = jnp.where(at_corner, jnp.where(jax.random.bernoulli(k_end), hi, lo), uniform)
     return scale_params(params, scales)
 
 

@@ -37,7 +37,7 @@ from quadjax import sac
 from quadjax.config import TrainConfig
 from quadjax.env import QuadrotorEnv, observation_normalization
 from quadjax.params import make_params
-from quadjax.randomization import SPEC_START, randomize_params
+from quadjax.randomization import SPEC_START
 from quadjax.wrappers import wrap_for_training
 
 __all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "deterministic_action"]
@@ -152,7 +152,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     config.validate(num_devices=n_dev)
     mesh = Mesh(np.asarray(devices), (AXIS,))
 
-    randomizer = randomize_params if config.randomize_params else None
+    randomizer = config.params_randomizer()
     env = QuadrotorEnv(config.env_config(), make_params(config.param_preset), randomize_params=randomizer)
     train_env = wrap_for_training(env)
     eval_steps = int(round(config.eval_seconds / float(env.params.dt)))

@@ -47,6 +47,39 @@ def test_randomize_params_stays_in_its_box_and_fills_it():
     np.testing.assert_allclose(np.asarray(vehicles.arm_x), nominal.arm_x, rtol=1e-7)
 
 
+def test_corner_fraction_draws_that_share_of_vehicles_at_the_box_corners():
+    nominal = make_params("paper")
+    keys = jax.random.split(jax.random.PRNGKey(1), 2000)
+    draw = jax.vmap(randomize_params, in_axes=(0, None, None))
+    s = _scales(draw(keys, nominal, 0.3), nominal)
+    s["inertia"] = s["inertia"][:, 0]
+    at_end = {n: np.isclose(v, PARAM_SCALE_RANGES[n][0]) | np.isclose(v, PARAM_SCALE_RANGES[n][1])
+              for n, v in s.items()}
+    corner = np.all(np.stack(list(at_end.values())), axis=0)
+    assert 0.26 < corner.mean() < 0.34
+    # A corner vehicle has every factor at an end (never a mix), both ends of each drawn equally often.
+    assert not np.any(np.any(np.stack(list(at_end.values())), axis=0) & ~corner)
+    for name, lo_hi in PARAM_SCALE_RANGES.items():
+        assert 0.4 < np.isclose(s[name][corner], lo_hi[1]).mean() < 0.6, name
+    # The uniform draws are those of corner_fraction 0, the default.
+    plain = _scales(draw(keys, nominal, 0.0), nominal)
+    np.testing.assert_allclose(plain["mass"][~corner], s["mass"][~corner], rtol=1e-6)
+    assert not np.any(np.isclose(plain["mass"], 0.8) | np.isclose(plain["mass"], 1.2))
+
+
+def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
+    config = load_preset("robust").replace(param_corner_fraction=1.0)
+    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
+    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
+    scale = mass / 1.2
+    assert np.all(np.isclose(scale, 0.8) | np.isclose(scale, 1.2)) and len(set(scale.tolist())) == 2
+    assert load_preset("paper_hover").params_randomizer() is None
+    with pytest.raises(ValueError, match="param_corner_fraction"):
+        config.replace(param_corner_fraction=1.5).validate()
+    with pytest.raises(ValueError, match="param_corner_fraction.*randomize_params"):
+        load_preset("paper_hover").replace(param_corner_fraction=0.5).validate()
+
+
 def test_param_corners_are_the_64_distinct_corners():
     corners = param_corners()
     assert len(corners) == 64 and len({tuple(c.values()) for c in corners}) == 64
