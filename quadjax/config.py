@@ -147,6 +147,10 @@ class TrainConfig:
     """Goal error (m) beyond which the refinement loss grows linearly instead of quadratically."""
     refine_smoothness: float = 1.0
     """Weight (m^2 per PWM^2) of the squared PWM change per step in the refinement loss."""
+    refine_clip_gradient: float = 0.0
+    """Derivative the PWM clip passes where it clips, in the refinement's gradients only
+    (`EnvConfig.pwm_clip_gradient`; the flights are unchanged). With 0, a rotor the policy
+    holds at PWM 0 gets no gradient, so refinement can never learn to use it again."""
     refine_transient_envs: int = 0
     """Fresh failures flown per refinement step besides the continuing flights (0: none): each
     flies from a new failure for `refine_transient_horizon` steps and adds its mean squared goal
@@ -261,6 +265,7 @@ class TrainConfig:
              "must be one or more positive widths")
         need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
         need(0.0 <= self.param_corner_fraction <= 1.0, "param_corner_fraction", "must be in [0, 1]")
+        need(0.0 <= self.refine_clip_gradient <= 1.0, "refine_clip_gradient", "must be in [0, 1]")
         need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
              "needs randomize_params = true")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",

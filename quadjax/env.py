@@ -118,6 +118,10 @@ class EnvConfig:
     """c3 of the reward (PWM units)."""
     crash_penalty_steps: int | None = None
     """Steps of worst-case reward charged on a crash; None: all remaining steps."""
+    pwm_clip_gradient: float = 0.0
+    """Derivative the PWM clip to [0, 1] passes where it clips (its values are unchanged). 0 is
+    the exact derivative. Refinement may leak a little: a rotor held at 0 or 1 then still
+    tells the gradient what more or less of it would do (`TrainConfig.refine_clip_gradient`)."""
 
     def __post_init__(self) -> None:
         for r in self.failed_rotors:
@@ -153,6 +157,8 @@ class EnvConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"EnvConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.pwm_clip_gradient <= 1.0:
+            raise ValueError(f"EnvConfig.pwm_clip_gradient must be in [0, 1], got {self.pwm_clip_gradient!r}")
         if not 0.0 <= self.pwm_noise <= 0.5:
             raise ValueError(f"EnvConfig.pwm_noise must be in [0, 0.5], got {self.pwm_noise!r}")
         for name in ("body_rate_max", "velocity_max", "reward_distance_weight"):
@@ -192,6 +198,15 @@ def reward(config: EnvConfig, error: jax.Array, pwm: jax.Array, prev_pwm: jax.Ar
 
 # The step works on scalar components (as `dynamics` does): under `vmap` each one is a
 # contiguous (N,) array, and nothing is packed into a small vector until the state is.
+def _clip_pwm(pwm: jax.Array, gradient_outside: float) -> jax.Array:
+    """clip(pwm, 0, 1), whose derivative is `gradient_outside` (not 0) where it clips."""
+    clipped = jnp.clip(pwm, 0.0, 1.0)
+    if not gradient_outside:
+        return clipped
+    outside = jax.lax.stop_gradient((pwm < 0.0) | (pwm > 1.0)).astype(pwm.dtype)
+    return clipped + gradient_outside * outside * (pwm - jax.lax.stop_gradient(pwm))
+
+
 def _norm3(e) -> jax.Array:
     """Euclidean norm of a 3-vector given as a (3,) array or three scalars."""
     return jnp.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
@@ -358,7 +373,7 @@ class QuadrotorEnv(Env):
 
         # PWM update; the failed rotor is held at 0 whatever the action says.
         action = jnp.clip(action, -1.0, 1.0)
-        pwm = (jnp.clip(current.pwm + cfg.action_scale * action, 0.0, 1.0) * alive).astype(jnp.float32)
+        pwm = (_clip_pwm(current.pwm + cfg.action_scale * action, cfg.pwm_clip_gradient) * alive).astype(jnp.float32)
         w_cmd = pwm.astype(dtype) * params.w_max
         gust = trajectories.wind_speed(info["wind_level"], t)
         wind = tuple((gust * info["wind_direction"][i]).astype(dtype) for i in range(3))

@@ -72,8 +72,10 @@ def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
 
 
 def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
-    """The training task with `refine_episode_length`-step episodes, vmapped and auto-resetting."""
-    env_config = config.env_config(config.refine_episode_length)
+    """The training task with `refine_episode_length`-step episodes, vmapped and auto-resetting,
+    its PWM clip passing `refine_clip_gradient` where it clips."""
+    env_config = dataclasses.replace(config.env_config(config.refine_episode_length),
+                                     pwm_clip_gradient=config.refine_clip_gradient)
     return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
 
 

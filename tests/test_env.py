@@ -176,6 +176,27 @@ def test_pwm_update_rule_and_failed_rotor_held_at_zero(flight):
     assert np.any(pwm == 1.0) and np.any(pwm[:, alive > 0] == 0.0), "both clips hit"
 
 
+def test_pwm_clip_gradient_leaks_only_the_derivative():
+    """With pwm_clip_gradient, a rotor pushed past 0 or 1 passes that derivative to its action;
+    the PWMs themselves, and the derivative inside [0, 1], are those of the plain clip."""
+    plain, leaky = EnvConfig(failed_rotors=(1,)), EnvConfig(failed_rotors=(1,), pwm_clip_gradient=0.1)
+    state = QuadrotorEnv(plain).reset(jax.random.PRNGKey(3))
+    # Rotor 2 at PWM 0.05 and rotor 3 at 0.95, so that these actions cross the clips.
+    state = state.replace(pipeline_state=state.pipeline_state.replace(
+        pwm=jnp.array([0.0, 0.05, 0.95, 0.5], jnp.float32)))
+    action = jnp.array([0.3, -0.9, 0.9, 0.2])
+
+    def next_pwm(config):
+        env = QuadrotorEnv(config)
+        return lambda a: env.step(state, a).pipeline_state.pwm
+
+    np.testing.assert_allclose(next_pwm(plain)(action), [0.0, 0.0, 1.0, 0.53], atol=1e-7)
+    np.testing.assert_array_equal(next_pwm(plain)(action), next_pwm(leaky)(action))
+    np.testing.assert_allclose(np.diag(jax.jacobian(next_pwm(plain))(action)), [0.0, 0.0, 0.0, 0.15], atol=1e-7)
+    np.testing.assert_allclose(np.diag(jax.jacobian(next_pwm(leaky))(action)), [0.0, 0.015, 0.015, 0.15],
+                               atol=1e-7)
+
+
 def test_failed_rotor_action_is_ignored(flight):
     s0, actions, out = flight["random"]
     k = _failed(s0) - 1
@@ -381,6 +402,7 @@ def test_wind_direction_heading_and_elevation():
     (dict(episode_length=0), "episode_length"),
     (dict(crash_distance=0.0), "crash_distance"),
     (dict(tilt_deg=(5.0, 1.0)), "tilt_deg"),
+    (dict(pwm_clip_gradient=-0.1), "pwm_clip_gradient"),
 ])
 def test_env_config_validation(kwargs, field):
     with pytest.raises(ValueError, match=field):

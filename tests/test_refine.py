@@ -79,6 +79,22 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     assert float(refiner.loss_terms(stepped, env_state, key)["loss"]) < float(loss)
 
 
+def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
+    """The paper_hover policy holds the rotor opposite the failed one at PWM 0: with the exact
+    clip derivative that rotor tells the gradient nothing; with refine_clip_gradient it does."""
+    config, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    exact = make_refiner(config, trainer.env, act)
+    env_state = exact.chunk(exact.init(actor, jax.random.PRNGKey(0)))[0].env_state  # 0.2 s after the failure
+    assert np.any(np.asarray(env_state.pipeline_state.pwm)[:, 2] == 0.0)
+    leaky = make_refiner(config.replace(refine_clip_gradient=0.1), trainer.env, act)
+    loss, grads = exact.loss_and_grad(actor, env_state)
+    leaky_loss, leaky_grads = leaky.loss_and_grad(actor, env_state)
+    assert float(loss) == float(leaky_loss)
+    difference = sum(float(jnp.sum(jnp.abs(a - b))) for a, b in
+                     zip(jax.tree.leaves(grads), jax.tree.leaves(leaky_grads), strict=True))
+    assert difference > 1e-3 * sum(float(jnp.sum(jnp.abs(g))) for g in jax.tree.leaves(grads))
+
+
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     config = tiny_config(total_steps=40, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
                          refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5)
