@@ -264,6 +264,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     `quadjax.scenarios`). `metadata`
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     from quadjax.refine import trainer_refiner
+    from quadjax.trainer import all_finite
 
     config = trainer.config
     iterations = config.refine_iterations if iterations is None else iterations
@@ -273,6 +274,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
 
     def evaluate(params) -> dict:
         return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+
+    def export_best() -> None:
+        _export(trainer, None, out, {**(metadata or {}), "refine_iterations": int(best["iteration"]),
+                                     **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
 
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
@@ -288,9 +293,12 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
             state, metrics = refiner.chunk(state)
             row: dict[str, Any] = {"iteration": int(state.iterations), **{k: float(v) for k, v in
                                                                            jax.device_get(metrics).items()}}
-            if not math.isfinite(row["loss"]):
-                raise TrainingDiverged(f"refinement loss became {row['loss']} at iteration {row['iteration']}; "
-                                       f"the policies written before are kept")
+            # A non-finite actor flies nothing but crashes, whose steps the loss leaves out: check both.
+            if not (math.isfinite(row["loss"]) and bool(all_finite(state.actor))):
+                export_best()
+                raise TrainingDiverged(f"refinement became non-finite (loss {row['loss']} or the actor's "
+                                       f"parameters) by iteration {row['iteration']}; {out} holds its best "
+                                       f"evaluation before that (iteration {best['iteration']})")
             if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
                 row.update(evaluate(state.actor))
                 if _is_better(row, best):
@@ -308,8 +316,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     if best["eval_crashes"] > 0:
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
               f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
-    _export(trainer, None, out, {**(metadata or {}), "refine_iterations": int(best["iteration"]),
-                                 **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
+    export_best()
     last = rows[-1]
     _export(trainer, None, run_dir / "refine_last_policy.npz",
             {**(metadata or {}), "refine_iterations": int(last["iteration"]),

@@ -40,7 +40,7 @@ from quadjax.params import make_params
 from quadjax.randomization import SPEC_START
 from quadjax.wrappers import wrap_for_training
 
-__all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "deterministic_action"]
+__all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "deterministic_action", "all_finite"]
 
 AXIS = "devices"
 
@@ -140,7 +140,8 @@ def _optimizer(lr: float, clip: float | None, end_fraction: float = 1.0,
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip else adam
 
 
-def _all_finite(tree) -> jax.Array:
+def all_finite(tree: Any) -> jax.Array:
+    """True when every leaf of `tree` is finite (a traced or concrete boolean)."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]
     return jnp.all(jnp.stack(leaves))
 
@@ -292,7 +293,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             return rep, jnp.zeros((config.updates_per_step, 5), jnp.float32)
 
         rep, stats = jax.lax.cond(warmup, skip, do_updates, rep)
-        ok = jnp.logical_and(jnp.all(jnp.isfinite(stats)), _all_finite((rep.actor, rep.critic, rep.log_alpha)))
+        ok = jnp.logical_and(jnp.all(jnp.isfinite(stats)), all_finite((rep.actor, rep.critic, rep.log_alpha)))
         first_bad = jnp.where((acc["first_bad"] < 0) & ~ok, rep.updates, acc["first_bad"])
         acc = {**acc, "stats_sum": acc["stats_sum"] + jnp.sum(stats, axis=0),
                "stat_count": acc["stat_count"] + jnp.where(warmup, 0, config.updates_per_step),

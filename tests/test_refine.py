@@ -6,12 +6,13 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from test_train import tiny_config
 
 from quadjax.config import load_preset
 from quadjax.inference import Policy
 from quadjax.refine import actor_params_from_policy, main, make_refiner
-from quadjax.train import train
+from quadjax.train import TrainingDiverged, refine_run, train
 from quadjax.trainer import deterministic_action, make_trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +111,19 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     last = Policy.load(run / "refine_last_policy.npz")
     assert int(last.metadata["meta_refine_iterations"]) == 4
     assert float(last.metadata["meta_eval_return"]) == float(rows[-1]["eval_return"])
+
+
+def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
+    """A non-finite actor only crashes, and the loss leaves crashed steps out (it can read 0):
+    the run must still stop with an error, and export its best evaluation first."""
+    config = tiny_config(refine_chunk=2, refine_eval_every=1, refine_envs=4, refine_horizon=5, refine_lr=1e38)
+    trainer = make_trainer(config)
+    actor = trainer.init(jax.random.PRNGKey(0)).replicated.actor
+    with pytest.raises(TrainingDiverged, match=r"refinement became non-finite .* holds its best evaluation"):
+        refine_run(trainer, tmp_path, actor, progress=False, iterations=20)
+    kept = Policy.load(tmp_path / "refined_policy.npz")
+    assert all(np.all(np.isfinite(w)) for w in kept.weights)
+    assert int(kept.metadata["meta_refine_iterations"]) == 0
 
 
 def test_refine_cli_names_bad_inputs(tmp_path, capsys):
