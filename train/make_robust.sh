@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Make the robust policy (policies/robust.npz) on the `robust` preset's task: DAgger from the
-# relaxed-hover baseline, then seven refinement stages through the simulator. These are the
-# commands that made the shipped file (run there one by one, with other output directories; not
-# yet as this one script), one after the other: 4,005 s (67 min) of logged wall time on a 2-core
-# CPU; see policies/README.md. Usage: bash train/make_robust.sh [OUT_DIR]   (default runs/robust-make)
+# relaxed-hover baseline, then refinement stages through the simulator. These are the commands
+# that made the shipped file (run there one by one, with other output directories; not yet as
+# this one script), one after the other; their logged wall times are in policies/README.md.
+# Usage: bash train/make_robust.sh [OUT_DIR]   (default runs/robust-make)
 set -euo pipefail
 out="${1:-runs/robust-make}"
 common="refine_horizon=300 refine_chunk=10"
@@ -14,13 +14,18 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-7: continuing flights only, each from the last iterate of the stage before.
+# Stages 2-12: continuing flights only, each from the last iterate of the stage before.
+# Columns: iterations, Huber scale (m), learning rate, share of vehicles at the box corners
+# (param_corner_fraction), derivative passed through the PWM clip (refine_clip_gradient).
 stage=2
-for spec in "300 0.25" "600 0.25" "600 0.05" "600 0.05" "600 0.05" "600 0.05"; do
+for spec in "300 0.25 5e-5 0 0" "600 0.25 5e-5 0 0" "600 0.05 5e-5 0 0" "600 0.05 5e-5 0 0" \
+            "600 0.05 5e-5 0 0" "600 0.05 5e-5 0 0" \
+            "600 0.05 5e-5 0.5 0" "600 0.05 1e-4 0.5 0.1" "600 0.05 1e-4 0.5 0.1" \
+            "600 0.25 5e-5 1.0 0.1" "600 0.05 5e-5 0.25 0.1"; do
     set -- $spec
     python -m quadjax.refine --policy "$start" --preset robust --iterations "$1" --out "$out/stage$stage" \
-        --no_progress --set refine_transient_envs=0 refine_lr=5e-5 refine_envs=128 refine_eval_every=10 \
-        refine_huber="$2" $common
+        --no_progress --set refine_transient_envs=0 refine_lr="$3" refine_envs=128 refine_eval_every=10 \
+        refine_huber="$2" param_corner_fraction="$4" refine_clip_gradient="$5" $common
     start="$out/stage$stage/refine_last_policy.npz"
     stage=$((stage + 1))
 done
