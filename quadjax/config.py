@@ -159,6 +159,9 @@ class TrainConfig:
     crashing there unless the transient is weighted on its own."""
     refine_transient_horizon: int = 300
     """Steps (0.01 s each) of each fresh-failure flight of the refinement."""
+    refine_transient_weight: float = 1.0
+    """Weight of the fresh-failure term in the refinement loss. Its uncapped squared error is
+    large in the spin-up; a weight below 1 keeps it from outweighing the long hover's precision."""
     refine_chunk: int = 25
     """Refinement steps per jitted call."""
     refine_eval_every: int = 4
@@ -266,6 +269,8 @@ class TrainConfig:
         need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
         need(0.0 <= self.param_corner_fraction <= 1.0, "param_corner_fraction", "must be in [0, 1]")
         need(0.0 <= self.refine_clip_gradient <= 1.0, "refine_clip_gradient", "must be in [0, 1]")
+        need(math.isfinite(self.refine_transient_weight) and self.refine_transient_weight > 0,
+             "refine_transient_weight", "must be finite and > 0")
         need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
              "needs randomize_params = true")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",

@@ -19,11 +19,12 @@ Those flights spend most of their time hovering, so a policy that diverges in th
 spin-up after the failure from a few starts would keep crashing there. With
 `refine_transient_envs > 0` each step also flies that many fresh failures for
 `refine_transient_horizon` steps and adds the same mean with the plain squared error
-(no Huber cap, so a vehicle drifting off weighs in proportion). Measured on a SAC policy
-whose hover check had 2 crashing seeds (both diverging 1.4-4.4 s after the failure):
-refining the continuing flights alone, even with the squared error, left 1 of 128
-evaluation seeds crashing; with 64 fresh failures of 3 s per step every evaluation from
-step 100 on was crash-free, and the hover check passed (0 of 100, worst 0.056 m).
+(no Huber cap, so a vehicle drifting off weighs in proportion), times
+`refine_transient_weight`. Measured on a SAC policy whose hover check had 2 crashing
+seeds (both diverging 1.4-4.4 s after the failure): refining the continuing flights
+alone, even with the squared error, left 1 of 128 evaluation seeds crashing; with 64
+fresh failures of 3 s per step every evaluation from step 100 on was crash-free, and
+the hover check passed (0 of 100, worst 0.056 m).
 
 The task is the training config's own (rotors, goals, wind, start states, vehicle
 randomisation), with `refine_episode_length`-step episodes.
@@ -122,7 +123,7 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
             # Fresh failures, flown through the spin-up; squared error up to the crash distance.
             fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
             _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
-            loss = loss + jnp.mean(tsq + weight * tsmooth)
+            loss = loss + config.refine_transient_weight * jnp.mean(tsq + weight * tsmooth)
             transient_sq = jnp.mean(tsq)
         return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq)
 

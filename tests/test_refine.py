@@ -72,6 +72,13 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     np.testing.assert_allclose(large["loss"] - small["loss"], large["squared_error"] - small["squared_error"],
                                rtol=0, atol=1e-6 * large["loss"])
 
+    # refine_transient_weight scales the fresh-failure term (no smoothness term: the loss is the two errors).
+    weighted = make_refiner(base.replace(refine_huber=0.01, refine_transient_envs=4, refine_transient_horizon=30,
+                                         refine_smoothness=0.0, refine_transient_weight=0.25), trainer.env, act)
+    w = {k: float(v) for k, v in weighted.loss_terms(actor, env_state, key).items()}
+    np.testing.assert_allclose(w["transient_squared_error"], small["transient_squared_error"], rtol=1e-5)
+    np.testing.assert_allclose(w["loss"], w["squared_error"] + 0.25 * w["transient_squared_error"], rtol=1e-5)
+
     refiner = refiners[0.01]
     loss, grads = refiner.loss_and_grad(actor, env_state, key)
     np.testing.assert_allclose(float(loss), small["loss"], rtol=1e-5)
