@@ -14,18 +14,21 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-12: continuing flights only, each from the last iterate of the stage before.
-# Columns: iterations, Huber scale (m), learning rate, share of vehicles at the box corners
-# (param_corner_fraction), derivative passed through the PWM clip (refine_clip_gradient).
+# Stages 2-14: each from the last iterate of the stage before. Columns: iterations, Huber scale
+# (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
+# passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
+# their term weighted 0.05; 0: continuing flights only).
 stage=2
-for spec in "300 0.25 5e-5 0 0" "600 0.25 5e-5 0 0" "600 0.05 5e-5 0 0" "600 0.05 5e-5 0 0" \
-            "600 0.05 5e-5 0 0" "600 0.05 5e-5 0 0" \
-            "600 0.05 5e-5 0.5 0" "600 0.05 1e-4 0.5 0.1" "600 0.05 1e-4 0.5 0.1" \
-            "600 0.25 5e-5 1.0 0.1" "600 0.05 5e-5 0.25 0.1"; do
+for spec in "300 0.25 5e-5 0 0 0" "600 0.25 5e-5 0 0 0" "600 0.05 5e-5 0 0 0" "600 0.05 5e-5 0 0 0" \
+            "600 0.05 5e-5 0 0 0" "600 0.05 5e-5 0 0 0" \
+            "600 0.05 5e-5 0.5 0 0" "600 0.05 1e-4 0.5 0.1 0" "600 0.05 1e-4 0.5 0.1 0" \
+            "600 0.25 5e-5 1.0 0.1 0" "600 0.05 5e-5 0.25 0.1 0" \
+            "300 0.05 2e-5 0.25 0.1 16" "600 0.05 2e-5 0.25 0.1 16"; do
     set -- $spec
     python -m quadjax.refine --policy "$start" --preset robust --iterations "$1" --out "$out/stage$stage" \
-        --no_progress --set refine_transient_envs=0 refine_lr="$3" refine_envs=128 refine_eval_every=10 \
-        refine_huber="$2" param_corner_fraction="$4" refine_clip_gradient="$5" $common
+        --no_progress --set refine_transient_envs="$6" refine_transient_weight=0.05 refine_lr="$3" \
+        refine_envs=128 refine_eval_every=10 refine_huber="$2" param_corner_fraction="$4" \
+        refine_clip_gradient="$5" $common
     start="$out/stage$stage/refine_last_policy.npz"
     stage=$((stage + 1))
 done
