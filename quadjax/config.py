@@ -19,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from quadjax import randomization
 from quadjax.env import EnvConfig
 from quadjax.params import PRESETS as PARAM_PRESETS
 from quadjax.trajectories import TRAJECTORY_NAMES
@@ -207,8 +208,7 @@ class TrainConfig:
         """The vehicle randomiser of this task (`QuadrotorEnv(randomize_params=...)`), or None."""
         if not self.randomize_params:
             return None
-        from quadjax.randomization import randomize_params
-        return functools.partial(randomize_params, corner_fraction=self.param_corner_fraction)
+        return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction)
 
     def env_config(self, episode_length: int | None = None) -> EnvConfig:
         """The training task as an EnvConfig."""

@@ -196,8 +196,6 @@ def reward(config: EnvConfig, error: jax.Array, pwm: jax.Array, prev_pwm: jax.Ar
     )
 
 
-# The step works on scalar components (as `dynamics` does): under `vmap` each one is a
-# contiguous (N,) array, and nothing is packed into a small vector until the state is.
 def _clip_pwm(pwm: jax.Array, gradient_outside: float) -> jax.Array:
     """clip(pwm, 0, 1), whose derivative is `gradient_outside` (not 0) where it clips."""
     clipped = jnp.clip(pwm, 0.0, 1.0)
@@ -207,6 +205,8 @@ def _clip_pwm(pwm: jax.Array, gradient_outside: float) -> jax.Array:
     return clipped + gradient_outside * outside * (pwm - jax.lax.stop_gradient(pwm))
 
 
+# The step works on scalar components (as `dynamics` does): under `vmap` each one is a
+# contiguous (N,) array, and nothing is packed into a small vector until the state is.
 def _norm3(e) -> jax.Array:
     """Euclidean norm of a 3-vector given as a (3,) array or three scalars."""
     return jnp.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])

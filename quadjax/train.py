@@ -275,9 +275,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     def evaluate(params) -> dict:
         return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
 
-    def export_best() -> None:
-        _export(trainer, None, out, {**(metadata or {}), "refine_iterations": int(best["iteration"]),
-                                     **{k: best[k] for k in EVAL_FIELDS if k in best}}, actor_params=best_params)
+    def export(path: Path, row: dict, params: Any) -> None:
+        """`params` as a policy file whose metadata is `row`'s iteration and evaluation."""
+        _export(trainer, None, path, {**(metadata or {}), "refine_iterations": int(row["iteration"]),
+                                      **{k: row[k] for k in EVAL_FIELDS if k in row}}, actor_params=params)
 
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
@@ -295,7 +296,7 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                                                                            jax.device_get(metrics).items()}}
             # A non-finite actor flies nothing but crashes, whose steps the loss leaves out: check both.
             if not (math.isfinite(row["loss"]) and bool(all_finite(state.actor))):
-                export_best()
+                export(out, best, best_params)
                 raise TrainingDiverged(f"refinement became non-finite (loss {row['loss']} or the actor's "
                                        f"parameters) by iteration {row['iteration']}; {out} holds its best "
                                        f"evaluation before that (iteration {best['iteration']})")
@@ -316,11 +317,8 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     if best["eval_crashes"] > 0:
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
               f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
-    export_best()
-    last = rows[-1]
-    _export(trainer, None, run_dir / "refine_last_policy.npz",
-            {**(metadata or {}), "refine_iterations": int(last["iteration"]),
-             **{k: last[k] for k in EVAL_FIELDS if k in last}}, actor_params=jax.device_get(state.actor))
+    export(out, best, best_params)
+    export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor))
     return out
 
 

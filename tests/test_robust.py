@@ -65,6 +65,10 @@ def test_corner_fraction_draws_that_share_of_vehicles_at_the_box_corners():
     plain = _scales(draw(keys, nominal, 0.0), nominal)
     np.testing.assert_allclose(plain["mass"][~corner], s["mass"][~corner], rtol=1e-6)
     assert not np.any(np.isclose(plain["mass"], 0.8) | np.isclose(plain["mass"], 1.2))
+    # ... which are the draws from before corner_fraction existed: one uniform per field from split(key, 6).
+    mass_key = jax.vmap(lambda k: jax.random.split(k, len(PARAM_SCALE_RANGES))[0])(keys)
+    np.testing.assert_array_equal(plain["mass"] * 1.2, np.asarray(nominal.mass * jax.vmap(
+        lambda k: jax.random.uniform(k, (), minval=0.8, maxval=1.2))(mass_key)))
 
 
 def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
