@@ -71,6 +71,10 @@ class TrainConfig:
     param_corner_fraction: float = 0.0
     """With `randomize_params`: the share of vehicles drawn at a corner of the randomisation
     box instead (`randomize_params`' corner_fraction), to train on the corners scenario's vehicles."""
+    param_corner_high: tuple[float, ...] = ()
+    """With `param_corner_fraction`: for a corner vehicle, the probability that each factor sits at
+    the high end of its range, in `randomization.PARAM_SCALE_RANGES` order (mass, inertia,
+    k_thrust, k_torque, motor_tau, k_yaw); () is 1/2 for each."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -208,7 +212,8 @@ class TrainConfig:
         """The vehicle randomiser of this task (`QuadrotorEnv(randomize_params=...)`), or None."""
         if not self.randomize_params:
             return None
-        return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction)
+        return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction,
+                                 corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.param_corner_high)))
 
     def env_config(self, episode_length: int | None = None) -> EnvConfig:
         """The training task as an EnvConfig."""
@@ -268,6 +273,10 @@ class TrainConfig:
              "must be one or more positive widths")
         need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
         need(0.0 <= self.param_corner_fraction <= 1.0, "param_corner_fraction", "must be in [0, 1]")
+        need(len(self.param_corner_high) in (0, len(randomization.PARAM_SCALE_RANGES))
+             and all(0.0 <= p <= 1.0 for p in self.param_corner_high), "param_corner_high",
+             f"must be empty or {len(randomization.PARAM_SCALE_RANGES)} probabilities in [0, 1] "
+             f"(one per field of {', '.join(randomization.PARAM_SCALE_RANGES)})")
         need(0.0 <= self.refine_clip_gradient <= 1.0, "refine_clip_gradient", "must be in [0, 1]")
         need(math.isfinite(self.refine_transient_weight) and self.refine_transient_weight > 0,
              "refine_transient_weight", "must be finite and > 0")

@@ -45,24 +45,34 @@ def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> Qu
     return params.replace(**changes)
 
 
-def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float | jax.Array = 0.0) -> QuadParams:
+def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float | jax.Array = 0.0,
+                     corner_high: dict[str, float] | None = None) -> QuadParams:
     """One randomised vehicle (the robust preset's domain randomisation).
 
     Every factor is drawn independently and uniformly:
       mass, inertia (Ixx, Iyy, Izz scaled together), kT and kQ: U(0.8, 1.2);
       motor time constant tau_m: U(0.7, 1.3); yaw drag k_yaw: U(0.5, 2.0).
     With probability `corner_fraction` the vehicle is instead a corner of that box: each
-    factor at its low or high end with probability 1/2, independently (the vehicles the
-    corners scenario flies, and the hardest to fly; 0, the default, never draws one).
+    factor at its low or high end, independently (the vehicles the corners scenario flies,
+    and the hardest to fly; 0, the default, never draws one). The high end's probability
+    is 1/2, or `corner_high[name]` for the factors it names: to train more often on the
+    corners a policy still fails.
     Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
     speeds of the reset follow the drawn vehicle, as its own trim would."""
+    high = {name: 0.5 for name in PARAM_SCALE_RANGES}
+    for name, p in (corner_high or {}).items():
+        if name not in high:
+            raise ValueError(f"corner_high names {name!r}; randomised fields: {sorted(high)}")
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"corner_high[{name!r}] must be a probability in [0, 1], got {p!r}")
+        high[name] = p
     keys = jax.random.split(key, len(PARAM_SCALE_RANGES))
     corner_key, *end_keys = jax.random.split(jax.random.fold_in(key, 1), len(PARAM_SCALE_RANGES) + 1)
     at_corner = jax.random.uniform(corner_key) < corner_fraction
     scales = {}
     for (name, (lo, hi)), k_uniform, k_end in zip(PARAM_SCALE_RANGES.items(), keys, end_keys, strict=True):
         uniform = jax.random.uniform(k_uniform, (), minval=lo, maxval=hi)
-        scales[name] = jnp.where(at_corner, jnp.where(jax.random.bernoulli(k_end), hi, lo), uniform)
+        scales[name] = jnp.where(at_corner, jnp.where(jax.random.bernoulli(k_end, high[name]), hi, lo), uniform)
     return scale_params(params, scales)
 
 

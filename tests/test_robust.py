@@ -71,6 +71,25 @@ def test_corner_fraction_draws_that_share_of_vehicles_at_the_box_corners():
         lambda k: jax.random.uniform(k, (), minval=0.8, maxval=1.2))(mass_key)))
 
 
+def test_corner_high_sets_how_often_each_factor_sits_at_its_high_end():
+    nominal = make_params("paper")
+    keys = jax.random.split(jax.random.PRNGKey(2), 2000)
+    bias = {"mass": 0.2, "k_yaw": 0.9}
+    s = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias))(keys), nominal)
+    s["inertia"] = s["inertia"][:, 0]
+    for name, (lo, hi) in PARAM_SCALE_RANGES.items():
+        assert np.all(np.isclose(s[name], lo) | np.isclose(s[name], hi)), name
+        share = np.isclose(s[name], hi).mean()
+        assert abs(share - bias.get(name, 0.5)) < 0.04, (name, share)
+    # The unbiased factors are drawn exactly as without corner_high.
+    plain = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0))(keys), nominal)
+    np.testing.assert_array_equal(plain["k_torque"], s["k_torque"])
+    with pytest.raises(ValueError, match="corner_high names 'drag'"):
+        randomize_params(keys[0], nominal, 1.0, {"drag": 0.5})
+    with pytest.raises(ValueError, match=r"corner_high\['mass'\] must be a probability"):
+        randomize_params(keys[0], nominal, 1.0, {"mass": 1.5})
+
+
 def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
     config = load_preset("robust").replace(param_corner_fraction=1.0)
     env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
@@ -82,6 +101,14 @@ def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
         config.replace(param_corner_fraction=1.5).validate()
     with pytest.raises(ValueError, match="param_corner_fraction.*randomize_params"):
         load_preset("paper_hover").replace(param_corner_fraction=0.5).validate()
+    # param_corner_high, in PARAM_SCALE_RANGES order, reaches the randomiser.
+    low_mass = config.replace(param_corner_high=(0.0, 0.5, 0.5, 0.5, 0.5, 0.5))
+    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=low_mass.params_randomizer())
+    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
+    np.testing.assert_allclose(mass, 0.8 * 1.2, rtol=1e-6)
+    for bad in ((0.5,) * 5, (0.5,) * 5 + (1.2,)):
+        with pytest.raises(ValueError, match="param_corner_high.*mass, inertia, k_thrust"):
+            config.replace(param_corner_high=bad).validate()
 
 
 def test_param_corners_are_the_64_distinct_corners():
