@@ -336,11 +336,12 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
 def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle():
     """policies/robust.npz through the NumPy inference module (a short version of the
     scenarios report, eval/scenarios): a failure mid-flight with each rotor, the saddle
-    in 5 m/s wind, and two corners of the randomisation box (mass and kT x1.2, motor lag
-    x1.3, yaw drag x0.5) that the corner stages of its training taught it, without a crash."""
+    in 5 m/s wind, and two corners of the randomisation box (inertia, kT and kQ x1.2, motor
+    lag x1.3, yaw drag x0.5, mass x1.2 or x0.8) that the corner stages of its training taught
+    it (the light one crashed in all 100 flights before stage 15), without a crash."""
     policy = Policy.load(ROOT / "policies" / "robust.npz")
-    corners = [Case("hover", mass_scale=1.2, k_thrust_scale=1.2, motor_tau_scale=1.3, k_yaw_scale=0.5,
-                    inertia_scale=inertia, k_torque_scale=k_torque) for inertia, k_torque in ((0.8, 0.8), (1.2, 1.2))]
+    corners = [Case("hover", mass_scale=mass, inertia_scale=1.2, k_thrust_scale=1.2, k_torque_scale=1.2,
+                    motor_tau_scale=1.3, k_yaw_scale=0.5) for mass in (1.2, 0.8)]
     cases = ([Case("hover", failed_rotor=k, start="upset") for k in (1, 2, 3, 4)]
              + [Case("saddle", 5.0, failed_rotor=1)] + corners)
     run = run_cases(numpy_controller(policy), cases, seeds=6, duration_s=10.0, record=0, seed=7)

@@ -14,7 +14,7 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-14: each from the last iterate of the stage before. Columns: iterations, Huber scale
+# Stages 2-14 (and 15, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
 # (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
 # passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
 # their term weighted 0.05; 0: continuing flights only).
@@ -32,4 +32,12 @@ for spec in "300 0.25 5e-5 0 0 0" "600 0.25 5e-5 0 0 0" "600 0.05 5e-5 0 0 0" "6
     start="$out/stage$stage/refine_last_policy.npz"
     stage=$((stage + 1))
 done
+# Stage 15: as stage 14 at lr 5e-5, corners 30% of the vehicles and drawn more often light, with high
+# inertia and low yaw drag (param_corner_high, per factor the chance of its high end: mass,
+# inertia, k_thrust, k_torque, motor_tau, k_yaw), the corners the stages before still crashed.
+python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --out "$out/stage15" \
+    --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr=5e-5 \
+    refine_envs=128 refine_eval_every=10 refine_huber=0.05 param_corner_fraction=0.3 \
+    param_corner_high=0.2,0.8,0.5,0.5,0.5,0.2 refine_clip_gradient=0.1 $common
+start="$out/stage15/refine_last_policy.npz"
 echo "robust policy: $start"
