@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -38,40 +39,27 @@ from quadjax.env import EnvConfig, QuadrotorEnv  # noqa: E402
 from quadjax.evaluation import STARTS, Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
 from quadjax.params import make_params  # noqa: E402
+from quadjax.refine import policy_action_fn  # noqa: E402
 from quadjax.trajectories import MANEUVERS  # noqa: E402
 
-
-def jax_policy(policy: Policy):
-    """The exported policy's deterministic action as a traceable jnp function of one observation."""
-    weights = [jnp.asarray(w) for w in policy.weights]
-    biases = [jnp.asarray(b) for b in policy.biases]
-    mean, std = jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_std)
-
-    def act(obs: jax.Array) -> jax.Array:
-        x = (obs - mean) / std
-        for w, b in zip(weights[:-1], biases[:-1], strict=True):
-            x = jax.nn.relu(x @ w + b)
-        return jnp.tanh(x @ weights[-1] + biases[-1])
-    return act
+CRASH_DISTANCE = EnvConfig().crash_distance
 
 
-def search(policy: Policy, case: Case, seed_index: int, seeds: int, *, horizon: int, tail: int,
-           iterations: int, lr: float) -> dict:
-    """Peak goal error of the policy alone and with the best residual found, one seed."""
+def make_search(policy: Policy, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
+                lr: float) -> Callable[[int], dict]:
+    """seed index -> peak goal error of the policy alone and with the best residual found.
+    One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
     # pwm_clip_gradient only changes the gradient at the PWM clip, not the flight.
     env = QuadrotorEnv(EnvConfig(failed_rotors=(case.failed_rotor,), trajectories=("hover",),
                                  episode_length=horizon + tail + 1, pwm_clip_gradient=0.1),
                        base, randomize_params=lambda key, p: p)
-    key = jax.random.split(jax.random.PRNGKey(0), seeds)[seed_index]  # run_cases' seed keys
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)  # run_cases' seed keys
     start = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), STARTS[case.start])
-    state0 = env.reset_to(key, params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
-                          trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
-                          wind_level=jnp.float32(case.wind_level), start=start)
-    act = jax_policy(policy)
+    act = policy_action_fn(policy)
+    optimiser = optax.adam(lr)
 
-    @jax.jit
-    def errors(residual):
+    def errors(residual, state0):
         padded = jnp.concatenate([residual, jnp.zeros((tail, 4), residual.dtype)])
 
         def body(state, r):
@@ -79,26 +67,30 @@ def search(policy: Policy, case: Case, seed_index: int, seeds: int, *, horizon: 
             return state, state.metrics["distance"]
         return jax.lax.scan(body, state0, padded)[1]
 
-    def loss(residual):
-        d = jnp.minimum(errors(residual), 2 * env.config.crash_distance)
+    def loss(residual, state0):
+        d = jnp.minimum(errors(residual, state0), 2 * CRASH_DISTANCE)
         return 0.05 * jnp.mean(d ** 2) + jax.nn.logsumexp(20.0 * d) / 20.0  # a soft peak
 
-    optimiser = optax.adam(lr)
-
     @jax.jit
-    def update(residual, opt_state):
-        grad = jax.grad(loss)(residual)
-        updates, opt_state = optimiser.update(grad, opt_state)
+    def update(residual, opt_state, state0):
+        updates, opt_state = optimiser.update(jax.grad(loss)(residual, state0), opt_state)
         return optax.apply_updates(residual, updates), opt_state
 
-    residual = jnp.zeros((horizon, 4), jnp.float32)
-    alone = float(errors(residual).max())
-    best, opt_state = alone, optimiser.init(residual)
-    for i in range(1, iterations + 1):
-        residual, opt_state = update(residual, opt_state)
-        if i % 25 == 0 or i == iterations:
-            best = min(best, float(errors(residual).max()))
-    return {"seed": seed_index, "alone": alone, "best": best}
+    peak = jax.jit(lambda residual, state0: errors(residual, state0).max())
+
+    def search(seed_index: int) -> dict:
+        state0 = env.reset_to(keys[seed_index], params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
+                              trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
+                              wind_level=jnp.float32(case.wind_level), start=start)
+        residual = jnp.zeros((horizon, 4), jnp.float32)
+        alone = float(peak(residual, state0))
+        best, opt_state = alone, optimiser.init(residual)
+        for i in range(1, iterations + 1):
+            residual, opt_state = update(residual, opt_state, state0)
+            if i % 25 == 0 or i == iterations:
+                best = min(best, float(peak(residual, state0)))
+        return {"seed": seed_index, "alone": alone, "best": best}
+    return search
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -122,21 +114,22 @@ def main(argv: list[str] | None = None) -> None:
     crashed = np.nonzero(np.asarray(run.per_seed["crashed"]).reshape(-1))[0].tolist()
     targets = crashed if args.only is None else args.only
     print(f"{args.policy}: {case.label}, {len(crashed)} of {args.seeds} seeds crash {crashed}; searching {targets}")
+    search = make_search(policy, case, args.seeds, horizon=args.horizon, tail=args.tail, iterations=args.iterations,
+                         lr=args.lr)
     rows = []
     for i in targets:
-        r = search(policy, case, i, args.seeds, horizon=args.horizon, tail=args.tail, iterations=args.iterations,
-                   lr=args.lr)
+        r = search(i)
         r["crashed"] = i in crashed
-        if not r["crashed"] and r["alone"] > 3.0:
+        if not r["crashed"] and r["alone"] > CRASH_DISTANCE:
             raise RuntimeError(f"seed {i}: the start rebuilt here does not fly as in the evaluation")
-        if r["crashed"] and r["alone"] <= 3.0:
+        if r["crashed"] and r["alone"] <= CRASH_DISTANCE:
             print(f"seed {i} crashes after the {args.horizon + args.tail} steps searched: raise --tail")
         rows.append(r)
         print(f"seed {i}: peak goal error {r['alone']:.3f} m alone, {r['best']:.3f} m with the best correction",
               flush=True)
     command = "python benchmarks/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
     table = "\n".join(f"| {r['seed']} | {'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
-                      f"{'yes' if r['best'] <= 3.0 else 'not found'} |" for r in rows)
+                      f"{'yes' if r['best'] <= CRASH_DISTANCE else 'not found'} |" for r in rows)
     body = (f"## Recoverability of crashed flights (`benchmarks/recoverability.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"`{args.policy}`, {case.label}: {len(crashed)} of {args.seeds} seeds crash. For each seed searched, "

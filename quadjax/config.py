@@ -282,6 +282,8 @@ class TrainConfig:
              "refine_transient_weight", "must be finite and > 0")
         need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
              "needs randomize_params = true")
+        need(self.param_corner_fraction > 0.0 or not self.param_corner_high, "param_corner_high",
+             "has no effect with param_corner_fraction = 0")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
              "must be finite and >= 0")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")

@@ -192,8 +192,8 @@ def main(argv: list[str] | None = None) -> int:
     from quadjax.export import export_policy
     from quadjax.inference import Policy, PolicyFileError
     from quadjax.params import make_params
-    from quadjax.refine import actor_params_from_policy
-    from quadjax.trainer import deterministic_action, make_trainer
+    from quadjax.refine import policy_action_fn
+    from quadjax.trainer import make_trainer
 
     parser = argparse.ArgumentParser(prog="python -m quadjax.distill", description=__doc__.split("\n\n")[0])
     parser.add_argument("--teacher", required=True, help="exported rotor-1 policy (.npz), or 'baseline' for the "
@@ -220,13 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             teacher = BaselineController(params, BaselineConfig(failed_rotor=1))
         else:
             # The teacher runs on its own networks and scaling; the student uses the task's scaling.
-            teacher_policy = Policy.load(args.teacher)
-            teacher_net = sac.Actor(hidden=tuple(int(w.shape[1]) for w in teacher_policy.weights[:-1]))
-            teacher_actor = actor_params_from_policy(teacher_policy, task.init_log_std)
-            t_mean, t_std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
-
-            def teacher(obs):
-                return deterministic_action(teacher_net, teacher_actor, obs, t_mean, t_std)
+            teacher = policy_action_fn(Policy.load(args.teacher))
 
         student_task = task.replace(actor_hidden=widths)
         trainer = make_trainer(student_task)

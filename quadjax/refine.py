@@ -51,7 +51,7 @@ from quadjax.env import QuadrotorEnv
 from quadjax.wrappers import wrap_for_training
 
 __all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "trainer_refiner",
-           "actor_params_from_policy", "main"]
+           "actor_params_from_policy", "policy_action_fn", "main"]
 
 
 @struct.dataclass
@@ -199,6 +199,18 @@ def actor_params_from_policy(policy: Any, init_log_std: float = -1.5) -> dict:
     params["mean"] = {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}
     params["log_std"] = {"kernel": jnp.zeros_like(w), "bias": jnp.full(b.shape, init_log_std, np.float32)}
     return {"params": params}
+
+
+def policy_action_fn(policy: Any) -> Callable[[jax.Array], jax.Array]:
+    """An exported policy's deterministic action tanh(mean) as a traceable function of raw
+    observations, on its own networks and observation scaling (`Policy.__call__` in JAX)."""
+    from quadjax.sac import Actor
+    from quadjax.trainer import deterministic_action
+
+    net = Actor(hidden=tuple(int(w.shape[1]) for w in policy.weights[:-1]))
+    params = actor_params_from_policy(policy)
+    mean, std = jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_std)
+    return lambda obs: deterministic_action(net, params, obs, mean, std)
 
 
 def _start(args) -> tuple[TrainConfig, Any, str]:

@@ -109,6 +109,8 @@ def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
     for bad in ((0.5,) * 5, (0.5,) * 5 + (1.2,)):
         with pytest.raises(ValueError, match="param_corner_high.*mass, inertia, k_thrust"):
             config.replace(param_corner_high=bad).validate()
+    with pytest.raises(ValueError, match="param_corner_high.*no effect"):
+        load_preset("robust").replace(param_corner_high=(0.5,) * 6).validate()
 
 
 def test_param_corners_are_the_64_distinct_corners():
@@ -275,19 +277,19 @@ def test_each_failed_rotor_is_rotor_1_in_a_mirror_or_a_half_turn(rotor):
 
 def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
     from quadjax.distill import DistillConfig, make_distiller
-    from quadjax.refine import actor_params_from_policy
-    from quadjax.sac import Actor
-    from quadjax.trainer import deterministic_action
+    from quadjax.refine import policy_action_fn
 
     task = load_preset("any_rotor_hover")
     teacher_policy = Policy.load(SHIPPED)
-    net, teacher_params = Actor(hidden=(64, 64)), actor_params_from_policy(teacher_policy)
+    teacher = policy_action_fn(teacher_policy)
     mean, std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
+    # The JAX teacher is the exported policy as the NumPy inference module runs it.
+    obs = np.asarray(jax.vmap(QuadrotorEnv(task.env_config()).reset)(jax.random.split(jax.random.PRNGKey(3), 8)).obs)
+    np.testing.assert_allclose(np.asarray(jax.jit(teacher)(obs)), teacher_policy(obs), atol=1e-5)
     # The teacher drives throughout (beta stays near 1): the student must fit its actions there.
     config = DistillConfig(iterations=300, num_envs=16, buffer_size=9600, batch_size=64, chunk=50,
                            beta_iterations=100_000, student_hidden=(32, 32), lr=3e-3)
     env = QuadrotorEnv(task.env_config(), make_params("paper"))
-    teacher = lambda o: deterministic_action(net, teacher_params, o, mean, std)  # noqa: E731
     student, init, chunk = make_distiller(task, config, env, teacher, mean, std)
     start = init(jax.random.PRNGKey(0))
     first = jax.tree.map(jnp.copy, start.student)  # chunk donates its input
