@@ -2,21 +2,32 @@
 
     python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset
     python benchmarks/recoverability.py --policy policies/any_rotor_hover.npz --rotor 3 --start upset --only 66
+    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 28,42 --rotor 1 --start spec \\
+        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 1 2 \\
+        --horizon 400 --tail 600 --iterations 800 --lr 0.01
 
-Flies the case (hover, the given rotor failed, the given start distribution) on the SPEC
-evaluation seeds as `quadjax.evaluation.run_cases` does, and for each crashed seed (or the
-seeds named by --only) searches for a correction: a residual added to the policy's action
-over the first --horizon steps, optimised with Adam through the differentiable simulator
-to keep the goal error small (a soft maximum of it over the flight). The flight is then
-flown on under the policy alone for --tail steps. Reported per seed: the peak goal error of
-the policy alone and of the best correction found, against the 3 m crash distance.
+Flies the case (hover, the given rotor failed, the given start distribution, the vehicle
+scaled by --vehicle) on the SPEC evaluation seeds as `quadjax.evaluation.run_cases` does,
+under a controller: an exported policy (--policy), or (--baseline) the relaxed-hover
+baseline designed on the true, scaled vehicle, an oracle no policy has. For each crashed
+seed (or the seeds named by --only) it searches for a correction: a residual added to the
+controller's action over the first --horizon steps, optimised with Adam through the
+differentiable simulator to keep the goal error small (a soft maximum of it over the
+flight), then --tail steps of the controller alone. The best correction found is then flown
+for the whole evaluation (40 s: the correction, then the controller alone) and scored as
+the evaluation scores a flight: its peak goal error (a crash above 3 m) and its rmse over
+t >= 5 s.
 
-A correction that stays within 3 m proves the flight could be saved (it is a flight of the
-same simulator); one that does not proves nothing, but says the search did not find one.
+A correction whose 40 s flight stays within 3 m proves the flight could be saved (it is a
+flight of the same simulator); one that does not proves nothing, but says the search did not
+find one (a flight can stay within 3 m for the steps searched and crash later).
 The search is local: it saves near misses (an intermediate robust iterate's two rotor-3
 upset crashes, 3.3 and 3.4 m alone, came down to 2.1 and 2.3 m), not flights that diverge
-far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 7.5 m at best).
-Writes its table into RESULTS.md.
+far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 7.5 m at best). The
+third asks whether a heavy, weak corner that every controller in the scenario report
+crashes (mass x1.2, kT x0.8) can be flown at all: the baseline designed on that vehicle for
+three rotors crashes every seed, sagging while it spins up, and the search finds spin-ups
+that keep it within 3 m. Writes its table into RESULTS.md.
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -35,40 +47,66 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine_description, write_section  # noqa: E402
 
+from quadjax.baseline import BaselineConfig, BaselineController  # noqa: E402
 from quadjax.env import EnvConfig, QuadrotorEnv  # noqa: E402
-from quadjax.evaluation import STARTS, Case, numpy_controller, run_cases  # noqa: E402
+from quadjax.evaluation import STARTS, Case, Controller, jax_controller, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
 from quadjax.params import make_params  # noqa: E402
+from quadjax.randomization import PARAM_SCALE_RANGES  # noqa: E402
 from quadjax.refine import policy_action_fn  # noqa: E402
-from quadjax.trajectories import MANEUVERS  # noqa: E402
+from quadjax.trajectories import HOLD_TIME, MANEUVERS  # noqa: E402
 
 CRASH_DISTANCE = EnvConfig().crash_distance
+DURATION_S = 40.0
+"""Length of the scored flight (SPEC section 5)."""
 
 
-def make_search(policy: Policy, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
-                lr: float) -> Callable[[int], dict]:
-    """seed index -> peak goal error of the policy alone and with the best residual found.
+def parse_vehicle(text: str) -> dict[str, float]:
+    """"mass=1.2,k_thrust=0.8" -> {"mass_scale": 1.2, "k_thrust_scale": 0.8} (Case fields)."""
+    scales: dict[str, float] = {}
+    for item in filter(None, text.split(",")):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep or name not in PARAM_SCALE_RANGES:
+                raise ValueError
+            scales[f"{name}_scale"] = float(value)
+        except ValueError:
+            names = list(PARAM_SCALE_RANGES)
+            raise SystemExit(f"--vehicle: expected NAME=SCALE, NAME one of {names}; got {item!r}") from None
+    return scales
+
+
+def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
+                lr: float) -> Callable[[int], dict[str, Any]]:
+    """seed index -> peak goal error of the controller alone and with the best residual found,
+    and the whole 40 s flight with that residual scored as the evaluation scores it.
     One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
+    steps = int(round(DURATION_S / float(base.dt)))
+    if horizon + tail > steps:
+        raise SystemExit(f"--horizon + --tail must be at most {steps} steps, got {horizon + tail}")
     # pwm_clip_gradient only changes the gradient at the PWM clip, not the flight.
     env = QuadrotorEnv(EnvConfig(failed_rotors=(case.failed_rotor,), trajectories=("hover",),
-                                 episode_length=horizon + tail + 1, pwm_clip_gradient=0.1),
+                                 episode_length=steps + 1, pwm_clip_gradient=0.1),
                        base, randomize_params=lambda key, p: p)
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)  # run_cases' seed keys
     start = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), STARTS[case.start])
-    act = policy_action_fn(policy)
+    memory0 = controller.init(1)
     optimiser = optax.adam(lr)
+    first_row = int(round(HOLD_TIME / float(base.dt)))  # the rmse window starts at this row (row 0: t = 0)
 
-    def errors(residual, state0):
-        padded = jnp.concatenate([residual, jnp.zeros((tail, 4), residual.dtype)])
+    def errors(residual, state0, length):
+        padded = jnp.concatenate([residual, jnp.zeros((length - horizon, 4), residual.dtype)])
 
-        def body(state, r):
-            state = env.step(state, act(state.obs) + r)
-            return state, state.metrics["distance"]
-        return jax.lax.scan(body, state0, padded)[1]
+        def body(carry, r):
+            state, memory = carry
+            action, memory = controller.step(memory, state.obs[None])
+            state = env.step(state, action[0] + r)
+            return (state, memory), state.metrics["distance"]
+        return jax.lax.scan(body, (state0, memory0), padded)[1]  # row k + 1 of the flight
 
     def loss(residual, state0):
-        d = jnp.minimum(errors(residual, state0), 2 * CRASH_DISTANCE)
+        d = jnp.minimum(errors(residual, state0, horizon + tail), 2 * CRASH_DISTANCE)
         return 0.05 * jnp.mean(d ** 2) + jax.nn.logsumexp(20.0 * d) / 20.0  # a soft peak
 
     @jax.jit
@@ -76,46 +114,83 @@ def make_search(policy: Policy, case: Case, seeds: int, *, horizon: int, tail: i
         updates, opt_state = optimiser.update(jax.grad(loss)(residual, state0), opt_state)
         return optax.apply_updates(residual, updates), opt_state
 
-    peak = jax.jit(lambda residual, state0: errors(residual, state0).max())
+    peak = jax.jit(lambda residual, state0: errors(residual, state0, horizon + tail).max())
+    whole = jax.jit(lambda residual, state0: errors(residual, state0, steps))
 
-    def search(seed_index: int) -> dict:
+    def search(seed_index: int) -> dict[str, Any]:
         state0 = env.reset_to(keys[seed_index], params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
                               trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
                               wind_level=jnp.float32(case.wind_level), start=start)
         residual = jnp.zeros((horizon, 4), jnp.float32)
         alone = float(peak(residual, state0))
-        best, opt_state = alone, optimiser.init(residual)
+        best, best_residual, opt_state = alone, residual, optimiser.init(residual)
         for i in range(1, iterations + 1):
             residual, opt_state = update(residual, opt_state, state0)
             if i % 25 == 0 or i == iterations:
-                best = min(best, float(peak(residual, state0)))
-        return {"seed": seed_index, "alone": alone, "best": best}
+                found = float(peak(residual, state0))
+                if found < best:  # the search is not monotone: keep the best iterate, not the last
+                    best, best_residual = found, residual
+        flight = np.asarray(whole(best_residual, state0))
+        window = flight[first_row - 1:]
+        return {"seed": seed_index, "alone": alone, "best": best, "flight_peak": float(flight.max()),
+                "flight_rmse": float(np.sqrt(np.mean(window ** 2))) if flight.max() <= CRASH_DISTANCE else float("inf")}
     return search
+
+
+def build_controller(args: argparse.Namespace, case: Case) -> tuple[str, Controller, Controller]:
+    """(description, controller the evaluation flies, the same as traceable JAX for the search)."""
+    if args.policy:
+        policy = Policy.load(args.policy)
+        act = policy_action_fn(policy)
+        return f"`{args.policy}`", numpy_controller(policy), jax_controller(lambda obs, key: act(obs))
+    config: dict[str, Any] = {"failed_rotor": case.failed_rotor, "opposite_ratio": args.opposite_ratio}
+    if args.schedule:
+        config["schedule"] = tuple(float(r) for r in args.schedule.split(","))
+    try:
+        baseline = BaselineController(case.vehicle(make_params("paper")), BaselineConfig(**config))
+    except RuntimeError as e:
+        raise SystemExit(f"--baseline: no design for this vehicle ({e}); try another --opposite-ratio, or a "
+                         "--schedule of spin rates near its equilibrium spin") from e
+    spin = float(np.linalg.norm(baseline.equilibrium.body_rates))
+    text = (f"the relaxed-hover baseline designed on the true vehicle (opposite ratio {args.opposite_ratio:g}, "
+            f"equilibrium spin {spin:.1f} rad/s, PWM {np.round(baseline.equilibrium.pwm, 3).tolist()}, "
+            f"schedule {[round(float(r), 1) for r in baseline.schedule_rates]} rad/s)")
+    return text, baseline, baseline
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--policy", required=True, help="exported policy .npz")
+    who = parser.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="exported policy .npz")
+    who.add_argument("--baseline", action="store_true",
+                     help="the relaxed-hover baseline, designed on the flown (scaled) vehicle")
+    parser.add_argument("--opposite-ratio", type=float, default=0.0,
+                        help="--baseline: equilibrium thrust of the rotor opposite the failed one over a neighbour's")
+    parser.add_argument("--schedule", help="--baseline: spin rates (rad/s) of its gain schedule, comma separated")
     parser.add_argument("--rotor", type=int, default=3, choices=(1, 2, 3, 4))
     parser.add_argument("--start", default="upset", choices=sorted(STARTS))
+    parser.add_argument("--vehicle", default="", help="parameter scales, e.g. mass=1.2,k_thrust=0.8 (default: nominal)")
     parser.add_argument("--seeds", type=int, default=100, help="evaluation seeds flown to find the crashes")
     parser.add_argument("--only", type=int, nargs="*", help="search these seed indices instead of the crashed ones")
     parser.add_argument("--horizon", type=int, default=300, help="steps with a residual (0.01 s each)")
-    parser.add_argument("--tail", type=int, default=200, help="steps flown on by the policy alone")
+    parser.add_argument("--tail", type=int, default=200, help="steps flown on by the controller alone in the search")
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--lr", type=float, default=0.02)
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
+    if not args.baseline and (args.schedule or args.opposite_ratio):
+        parser.error("--opposite-ratio and --schedule describe the --baseline design")
 
     t0 = time.perf_counter()
-    policy = Policy.load(args.policy)
-    case = Case("hover", failed_rotor=args.rotor, start=args.start)
-    run = run_cases(numpy_controller(policy), [case], seeds=args.seeds, duration_s=40.0, record=0)
+    case = Case("hover", failed_rotor=args.rotor, start=args.start, **parse_vehicle(args.vehicle))
+    who_text, evaluated, traceable = build_controller(args, case)
+    run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
     crashed = np.nonzero(np.asarray(run.per_seed["crashed"]).reshape(-1))[0].tolist()
     targets = crashed if args.only is None else args.only
-    print(f"{args.policy}: {case.label}, {len(crashed)} of {args.seeds} seeds crash {crashed}; searching {targets}")
-    search = make_search(policy, case, args.seeds, horizon=args.horizon, tail=args.tail, iterations=args.iterations,
-                         lr=args.lr)
+    listed = crashed if len(crashed) <= 20 else "(all but " + str(args.seeds - len(crashed)) + ")"
+    print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash {listed}; searching {targets}")
+    search = make_search(traceable, case, args.seeds, horizon=args.horizon, tail=args.tail,
+                         iterations=args.iterations, lr=args.lr)
     rows = []
     for i in targets:
         r = search(i)
@@ -125,22 +200,27 @@ def main(argv: list[str] | None = None) -> None:
         if r["crashed"] and r["alone"] <= CRASH_DISTANCE:
             print(f"seed {i} crashes after the {args.horizon + args.tail} steps searched: raise --tail")
         rows.append(r)
-        print(f"seed {i}: peak goal error {r['alone']:.3f} m alone, {r['best']:.3f} m with the best correction",
-              flush=True)
+        print(f"seed {i}: peak goal error {r['alone']:.3f} m alone, {r['best']:.3f} m with the best correction; "
+              f"its 40 s flight: peak {r['flight_peak']:.3f} m, rmse {r['flight_rmse']:.3f} m", flush=True)
     command = "python benchmarks/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
     table = "\n".join(f"| {r['seed']} | {'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
-                      f"{'yes' if r['best'] <= CRASH_DISTANCE else 'not found'} |" for r in rows)
+                      f"{'yes' if r['flight_peak'] <= CRASH_DISTANCE else 'not found'} | {r['flight_peak']:.3f} | "
+                      f"{r['flight_rmse']:.3f} |" for r in rows)
     body = (f"## Recoverability of crashed flights (`benchmarks/recoverability.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
-            f"`{args.policy}`, {case.label}: {len(crashed)} of {args.seeds} seeds crash. For each seed searched, "
-            f"a residual on the policy's action over the first {args.horizon} steps, then {args.tail} steps of the "
-            f"policy alone; {args.iterations} Adam steps (lr {args.lr}) on a soft peak of the goal error through "
-            f"the simulator. A peak within 3 m proves the flight can be saved; above, no correction was found.\n\n"
-            "| seed | crashed in the evaluation | peak goal error, policy alone (m) | best correction found (m) | "
-            "saved |\n|---|---|---|---|---|\n" + table + f"\n\nTotal {time.perf_counter() - t0:.0f} s.")
+            f"{who_text[0].upper() + who_text[1:]}, {case.label}: {len(crashed)} of {args.seeds} seeds crash. For "
+            f"each seed searched, a residual on the controller's action over the first {args.horizon} steps, then "
+            f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on a soft peak "
+            "of the goal error through the simulator. The best correction is then flown for 40 s (the controller alone "
+            "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
+            "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
+            "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
+            "saved (40 s) | 40 s flight: peak (m) | rmse (m) |\n|---|---|---|---|---|---|---|\n" + table +
+            f"\n\nTotal {time.perf_counter() - t0:.0f} s.")
     print(body)
     if not args.no_record:
-        write_section(f"recoverability_{Path(args.policy).stem}_rotor{args.rotor}_{args.start}", body)
+        name = Path(args.policy).stem if args.policy else "oracle_baseline"
+        write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}", body)
 
 
 if __name__ == "__main__":
