@@ -23,7 +23,7 @@ flight of the same simulator); one that does not proves nothing, but says the se
 find one (a flight can stay within 3 m for the steps searched and crash later).
 The search is local: it saves near misses (an intermediate robust iterate's two rotor-3
 upset crashes, 3.3 and 3.4 m alone, came down to 2.1 and 2.3 m), not flights that diverge
-far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 7.5 m at best). The
+far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 4.3 m at best). The
 third asks whether a heavy, weak corner that every controller in the scenario report
 crashes (mass x1.2, kT x0.8) can be flown at all: the baseline designed on that vehicle for
 three rotors crashes every seed, sagging while it spins up, and the search finds spin-ups
@@ -79,7 +79,8 @@ def parse_vehicle(text: str) -> dict[str, float]:
 def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
                 lr: float) -> Callable[[int], dict[str, Any]]:
     """seed index -> peak goal error of the controller alone and with the best residual found,
-    and the whole 40 s flight with that residual scored as the evaluation scores it.
+    that residual ((horizon, 4) actions), and the whole 40 s flight with it scored as the
+    evaluation scores it.
     One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
     steps = int(round(DURATION_S / float(base.dt)))
@@ -132,7 +133,8 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
                     best, best_residual = found, residual
         flight = np.asarray(whole(best_residual, state0))
         window = flight[first_row - 1:]
-        return {"seed": seed_index, "alone": alone, "best": best, "flight_peak": float(flight.max()),
+        return {"seed": seed_index, "alone": alone, "best": best, "residual": np.asarray(best_residual),
+                "flight_peak": float(flight.max()),
                 "flight_rmse": float(np.sqrt(np.mean(window ** 2))) if flight.max() <= CRASH_DISTANCE else float("inf")}
     return search
 
@@ -187,8 +189,8 @@ def main(argv: list[str] | None = None) -> None:
     run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
     crashed = np.nonzero(np.asarray(run.per_seed["crashed"]).reshape(-1))[0].tolist()
     targets = crashed if args.only is None else args.only
-    listed = crashed if len(crashed) <= 20 else "(all but " + str(args.seeds - len(crashed)) + ")"
-    print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash {listed}; searching {targets}")
+    listed = f" {crashed}" if len(crashed) <= 20 else ""
+    print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash{listed}; searching {targets}")
     search = make_search(traceable, case, args.seeds, horizon=args.horizon, tail=args.tail,
                          iterations=args.iterations, lr=args.lr)
     rows = []
