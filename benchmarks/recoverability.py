@@ -5,6 +5,9 @@
     python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 28,42 --rotor 1 --start spec \\
         --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 1 2 \\
         --horizon 400 --tail 600 --iterations 800 --lr 0.01
+    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
+        --max-tilt 6 --rotor 1 --start spec \\
+        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only
 
 Flies the case (hover, the given rotor failed, the given start distribution, the vehicle
 scaled by --vehicle) on the SPEC evaluation seeds as `quadjax.evaluation.run_cases` does,
@@ -27,7 +30,9 @@ far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 4.3 m at bes
 third asks whether a heavy, weak corner that every controller in the scenario report
 crashes (mass x1.2, kT x0.8) can be flown at all: the baseline designed on that vehicle for
 three rotors crashes every seed, sagging while it spins up, and the search finds spin-ups
-that keep it within 3 m. Writes its table into RESULTS.md.
+that keep it within 3 m. The fourth flies the baseline that spins up on two rotors first
+(`BaselineConfig.two_rotor_below`) at that corner and searches nothing (`--only` alone).
+Writes its table into RESULTS.md.
 """
 
 from __future__ import annotations
@@ -145,18 +150,23 @@ def build_controller(args: argparse.Namespace, case: Case) -> tuple[str, Control
         policy = Policy.load(args.policy)
         act = policy_action_fn(policy)
         return f"`{args.policy}`", numpy_controller(policy), jax_controller(lambda obs, key: act(obs))
-    config: dict[str, Any] = {"failed_rotor": case.failed_rotor, "opposite_ratio": args.opposite_ratio}
+    config: dict[str, Any] = {"failed_rotor": case.failed_rotor, "opposite_ratio": args.opposite_ratio,
+                              "two_rotor_below": args.two_rotor_below}
     if args.schedule:
         config["schedule"] = tuple(float(r) for r in args.schedule.split(","))
+    if args.max_tilt is not None:
+        config["max_tilt_deg"] = args.max_tilt
     try:
         baseline = BaselineController(case.vehicle(make_params("paper")), BaselineConfig(**config))
-    except RuntimeError as e:
-        raise SystemExit(f"--baseline: no design for this vehicle ({e}); try another --opposite-ratio, or a "
-                         "--schedule of spin rates near its equilibrium spin") from e
+    except (RuntimeError, ValueError) as e:
+        raise SystemExit(f"--baseline: no design for this vehicle ({e}); try another --opposite-ratio, a "
+                         "--schedule of spin rates near its equilibrium spin, or --two-rotor-below") from e
     spin = float(np.linalg.norm(baseline.equilibrium.body_rates))
     text = (f"the relaxed-hover baseline designed on the true vehicle (opposite ratio {args.opposite_ratio:g}, "
             f"equilibrium spin {spin:.1f} rad/s, PWM {np.round(baseline.equilibrium.pwm, 3).tolist()}, "
-            f"schedule {[round(float(r), 1) for r in baseline.schedule_rates]} rad/s)")
+            f"schedule {[round(float(r), 1) for r in baseline.schedule_rates]} rad/s"
+            + (f", two rotors below {args.two_rotor_below:g} rad/s" if args.two_rotor_below else "")
+            + (f", axis tilt at most {args.max_tilt:g} deg" if args.max_tilt is not None else "") + ")")
     return text, baseline, baseline
 
 
@@ -169,6 +179,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--opposite-ratio", type=float, default=0.0,
                         help="--baseline: equilibrium thrust of the rotor opposite the failed one over a neighbour's")
     parser.add_argument("--schedule", help="--baseline: spin rates (rad/s) of its gain schedule, comma separated")
+    parser.add_argument("--two-rotor-below", type=float, default=0.0,
+                        help="--baseline: spin rate (rad/s) below which its designs fly on two rotors")
+    parser.add_argument("--max-tilt", type=float, help="--baseline: largest commanded axis tilt (deg)")
     parser.add_argument("--rotor", type=int, default=3, choices=(1, 2, 3, 4))
     parser.add_argument("--start", default="upset", choices=sorted(STARTS))
     parser.add_argument("--vehicle", default="", help="parameter scales, e.g. mass=1.2,k_thrust=0.8 (default: nominal)")
@@ -180,8 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lr", type=float, default=0.02)
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
-    if not args.baseline and (args.schedule or args.opposite_ratio):
-        parser.error("--opposite-ratio and --schedule describe the --baseline design")
+    if not args.baseline and (args.schedule or args.opposite_ratio or args.two_rotor_below or args.max_tilt):
+        parser.error("--opposite-ratio, --schedule, --two-rotor-below and --max-tilt describe the --baseline design")
 
     t0 = time.perf_counter()
     case = Case("hover", failed_rotor=args.rotor, start=args.start, **parse_vehicle(args.vehicle))
@@ -189,8 +202,12 @@ def main(argv: list[str] | None = None) -> None:
     run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
     crashed = np.nonzero(np.asarray(run.per_seed["crashed"]).reshape(-1))[0].tolist()
     targets = crashed if args.only is None else args.only
+    flown = np.asarray(run.per_seed["rmse"]).reshape(-1)[np.asarray(run.per_seed["crashed"]).reshape(-1) == 0]
+    others = (f" (the {flown.size} others: rmse mean {flown.mean():.3f} m, worst {flown.max():.3f} m)"
+              if flown.size and crashed else "")
     listed = f" {crashed}" if len(crashed) <= 20 else ""
-    print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash{listed}; searching {targets}")
+    print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash{listed}{others}; "
+          f"searching {targets}")
     search = make_search(traceable, case, args.seeds, horizon=args.horizon, tail=args.tail,
                          iterations=args.iterations, lr=args.lr)
     rows = []
@@ -208,20 +225,22 @@ def main(argv: list[str] | None = None) -> None:
     table = "\n".join(f"| {r['seed']} | {'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
                       f"{'yes' if r['flight_peak'] <= CRASH_DISTANCE else 'not found'} | {r['flight_peak']:.3f} | "
                       f"{r['flight_rmse']:.3f} |" for r in rows)
+    searched = (
+        f" For each seed searched, a residual on the controller's action over the first {args.horizon} steps, then "
+        f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on a soft peak "
+        "of the goal error through the simulator. The best correction is then flown for 40 s (the controller alone "
+        "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
+        "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
+        "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
+        "saved (40 s) | 40 s flight: peak (m) | rmse (m) |\n|---|---|---|---|---|---|---|\n" + table
+    ) if rows else " No seed searched."
     body = (f"## Recoverability of crashed flights (`benchmarks/recoverability.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
-            f"{who_text[0].upper() + who_text[1:]}, {case.label}: {len(crashed)} of {args.seeds} seeds crash. For "
-            f"each seed searched, a residual on the controller's action over the first {args.horizon} steps, then "
-            f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on a soft peak "
-            "of the goal error through the simulator. The best correction is then flown for 40 s (the controller alone "
-            "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
-            "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
-            "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
-            "saved (40 s) | 40 s flight: peak (m) | rmse (m) |\n|---|---|---|---|---|---|---|\n" + table +
-            f"\n\nTotal {time.perf_counter() - t0:.0f} s.")
+            f"{who_text[0].upper() + who_text[1:]}, {case.label}: {len(crashed)} of {args.seeds} seeds crash"
+            f"{others}.{searched}\n\nTotal {time.perf_counter() - t0:.0f} s.")
     print(body)
     if not args.no_record:
-        name = Path(args.policy).stem if args.policy else "oracle_baseline"
+        name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
         write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}", body)
 
 

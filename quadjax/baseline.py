@@ -35,6 +35,11 @@ controller here follows their recipe on this project's model (SPEC section 3):
    with the thrust (speeds and rates by sqrt(|F| / m g)), so the references follow
    the collective without a second design. The goal velocity, which the observation
    does not hold, is estimated from the change of the error between steps.
+5. **Spin-up on two rotors** (optional, `BaselineConfig.two_rotor_below`). A vehicle
+   that only hovers on three rotors (heavy, or with weak rotors: two cannot carry it)
+   tips over if its opposite rotor is on before it spins fast. Schedule points below
+   that spin rate are then two-rotor designs, on the heaviest model two rotors carry
+   (`two_rotor_design_vehicle`), so the opposite rotor comes in as the spin builds.
 
 The controller speaks the evaluation interface of SPEC section 4 (raw observation
 in, PWM increment out): it computes the PWM it wants, u_des = w_cmd / w_max, and
@@ -69,7 +74,8 @@ from quadjax import dynamics
 from quadjax.params import QuadParams, make_params
 
 __all__ = ["Equilibrium", "solve_equilibrium", "relaxed_hover_pwm", "BaselineConfig", "BaselineController",
-           "RelaxedHoverState", "make_baseline", "linearize", "dlqr"]
+           "RelaxedHoverState", "make_baseline", "linearize", "dlqr", "two_rotor_design_vehicle",
+           "TWO_ROTOR_DESIGN_SPEED"]
 
 _UP = np.array([0.0, 0.0, -1.0])  # world up in NED
 
@@ -284,6 +290,19 @@ def dlqr(ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray, iteration
     return k, p
 
 
+TWO_ROTOR_DESIGN_SPEED = 0.99
+"""Fraction of w_max at which `two_rotor_design_vehicle`'s two rotors carry its weight."""
+
+
+def two_rotor_design_vehicle(params: QuadParams) -> QuadParams:
+    """`params`, lightened if needed to the heaviest mass that two rotors carry at
+    `TWO_ROTOR_DESIGN_SPEED` of w_max: the model the spin-up designs of a vehicle that
+    only hovers on three rotors are made for (`BaselineConfig.two_rotor_below`)."""
+    w = TWO_ROTOR_DESIGN_SPEED * float(params.w_max)
+    carried = 2 * float(params.k_thrust) * w**2 / float(params.gravity)
+    return params.replace(mass=carried) if carried < float(params.mass) else params
+
+
 @dataclasses.dataclass(frozen=True)
 class BaselineConfig:
     """Design choices of the relaxed-hover baseline (the defaults are the shipped ones)."""
@@ -309,6 +328,14 @@ class BaselineConfig:
     """Position loop: gain on the velocity error (1/s)."""
     ki: float = 1.0
     """Position loop: integral gain (1/s^3)."""
+    two_rotor_below: float = 0.0
+    """Spin rate |r| (rad/s) below which the schedule's designs fly on two rotors (opposite
+    ratio 0) whatever `opposite_ratio` says, 0 for none. A vehicle that needs three rotors
+    to hover (heavy, or with weak rotors) cannot hold its attitude with the opposite rotor
+    on before it spins fast: it spins up on the two neighbours and takes the opposite rotor
+    in as the spin builds (the gains blend between the last two-rotor point and the first
+    three-rotor one). Where two rotors cannot carry the weight, those points are designed
+    for the heaviest weight they can carry at `TWO_ROTOR_DESIGN_SPEED` of w_max."""
     max_tilt_deg: float = 30.0
     """Largest angle of the commanded axis from the vertical (deg)."""
     max_accel_z: float = 4.0
@@ -349,20 +376,32 @@ class BaselineController:
         cfg, p = self.config, self.params
         if cfg.failed_rotor not in (1, 2, 3, 4):
             raise ValueError(f"BaselineConfig.failed_rotor must be 1..4, got {cfg.failed_rotor!r}")
+        if not (np.isfinite(cfg.two_rotor_below) and cfg.two_rotor_below >= 0):
+            raise ValueError(f"BaselineConfig.two_rotor_below must be >= 0 rad/s, got {cfg.two_rotor_below}")
         self.equilibrium = solve_equilibrium(p, cfg.failed_rotor, cfg.opposite_ratio)
         w_max = float(p.w_max)
         spin_sign = float(np.sign(self.equilibrium.body_rates[2]))
-        rates = sorted({*(abs(float(r)) for r in cfg.schedule), abs(float(self.equilibrium.body_rates[2]))})
+        spin = abs(float(self.equilibrium.body_rates[2]))
+        if cfg.two_rotor_below > spin:
+            raise ValueError(f"BaselineConfig.two_rotor_below ({cfg.two_rotor_below} rad/s) must not exceed the "
+                             f"equilibrium spin ({spin:.1f} rad/s): the hover itself is designed with opposite_ratio")
+        rates = sorted({*(abs(float(r)) for r in cfg.schedule), spin})
         q = np.diag([cfg.q_rates, cfg.q_rates, cfg.q_axis, cfg.q_axis] + [0.0] * 6)
         r = np.eye(3) * cfg.r_input / w_max**2
         gains, refs = [], []
         for rate in rates:
-            eq = solve_equilibrium(p, cfg.failed_rotor, cfg.opposite_ratio, spin_rate=spin_sign * rate)
-            _, _, ad, bd = linearize(p, eq)
+            two_rotor = rate < cfg.two_rotor_below
+            design = two_rotor_design_vehicle(p) if two_rotor else p
+            try:
+                eq = solve_equilibrium(design, cfg.failed_rotor, 0.0 if two_rotor else cfg.opposite_ratio,
+                                       spin_rate=spin_sign * rate)
+            except RuntimeError as e:
+                raise RuntimeError(f"no baseline design at the schedule's spin rate {rate:.1f} rad/s: {e}") from e
+            _, _, ad, bd = linearize(design, eq)
             k, _ = dlqr(ad, bd, q, r)
             gains.append(k)
             refs.append(np.concatenate([eq.body_rates[:2], eq.axis[:2], eq.rotor_speed]))
-            if rate == abs(float(self.equilibrium.body_rates[2])):
+            if rate == spin:
                 self.A, self.B, self.Ad, self.Bd, self.K = *linearize(p, eq), k
         self.schedule_rates = np.asarray(rates)
         self.schedule_gains = np.stack(gains)  # (S, 3, 10)

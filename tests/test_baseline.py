@@ -83,3 +83,38 @@ def test_relaxed_hover_pwm_measures_the_thrust_margin_on_three_rotors():
     assert 0.99 < relaxed_hover_pwm(corner)[0] < 1.0
     # On two rotors (ratio 0) each carries m g / 2: PWM^2 >= 2 u_h^2 x 1.2 / 0.8 = 1.01.
     assert relaxed_hover_pwm(scale_params(nominal, {"mass": 1.2, "k_thrust": 0.8}), ratios=(0.0,))[0] > 1.0
+
+
+HEAVY_CORNER = Case("hover", failed_rotor=1, mass_scale=1.2, inertia_scale=1.2, k_thrust_scale=0.8, k_torque_scale=1.2,
+                    motor_tau_scale=0.7, k_yaw_scale=0.5)
+"""A corner of the robust box that two rotors cannot carry (mass x1.2, kT x0.8)."""
+
+
+def test_a_heavy_vehicle_spins_up_on_two_rotors_then_hovers_on_three():
+    """Designed on the true vehicle: on three rotors alone it tips over while it spins up and
+    falls past 3 m; with two-rotor designs below 12 rad/s (two_rotor_below) it flies."""
+    from quadjax.baseline import two_rotor_design_vehicle
+
+    vehicle = HEAVY_CORNER.vehicle(make_params("paper"))
+    common = {"failed_rotor": 1, "opposite_ratio": 0.2, "max_tilt_deg": 6.0}
+    with pytest.raises(RuntimeError, match="schedule's spin rate 8.0 rad/s"):
+        BaselineController(vehicle, BaselineConfig(**common))  # slow spins have no three-rotor design
+    spin_up = BaselineController(vehicle, BaselineConfig(schedule=(8.0, 10.0, 28.0, 42.0), two_rotor_below=12.0,
+                                                         **common))
+    opposite = spin_up.schedule_refs[:, 4 + 2]  # rotor 3, opposite rotor 1
+    slow = spin_up.schedule_rates < 12.0
+    assert np.all(opposite[slow] == 0.0) and np.all(opposite[~slow] > 0)
+    light = two_rotor_design_vehicle(vehicle)
+    assert light.mass < vehicle.mass and np.sqrt(light.mass * light.gravity / (2 * light.k_thrust)) < light.w_max
+    assert two_rotor_design_vehicle(make_params("paper")) == make_params("paper")  # two rotors carry the nominal one
+    three_only = BaselineController(vehicle, BaselineConfig(schedule=(28.0, 42.0), **common))
+    crashes = [run_cases(c, [HEAVY_CORNER], seeds=4, duration_s=8.0, record=0).metrics[0]["crashes"]
+               for c in (spin_up, three_only)]
+    assert crashes == [0, 4]
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), 25.0])
+def test_two_rotor_below_is_checked(value):
+    """Negative, NaN, or above the equilibrium spin (19.9 rad/s nominal) is an error that names the field."""
+    with pytest.raises(ValueError, match="two_rotor_below"):
+        BaselineController(make_params("paper"), BaselineConfig(two_rotor_below=value))
