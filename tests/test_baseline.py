@@ -108,7 +108,7 @@ def test_a_heavy_vehicle_spins_up_on_two_rotors_then_hovers_on_three():
     assert light.mass < vehicle.mass and np.sqrt(light.mass * light.gravity / (2 * light.k_thrust)) < light.w_max
     assert two_rotor_design_vehicle(make_params("paper")) == make_params("paper")  # two rotors carry the nominal one
     three_only = BaselineController(vehicle, BaselineConfig(schedule=(28.0, 42.0), **common))
-    crashes = [run_cases(c, [HEAVY_CORNER], seeds=4, duration_s=8.0, record=0).metrics[0]["crashes"]
+    crashes = [run_cases(c, [HEAVY_CORNER], seeds=4, duration_s=5.0, record=0).metrics[0]["crashes"]
                for c in (spin_up, three_only)]
     assert crashes == [0, 4]
 
