@@ -29,8 +29,8 @@ upset crashes, 3.3 and 3.4 m alone, came down to 2.1 and 2.3 m), not flights tha
 far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 4.3 m at best). The
 third asks whether a heavy, weak corner that every controller in the scenario report
 crashes (mass x1.2, kT x0.8) can be flown at all: the baseline designed on that vehicle for
-three rotors crashes every seed, sagging while it spins up, and the search finds spin-ups
-that keep it within 3 m. The fourth flies the baseline that spins up on two rotors first
+three rotors crashes every seed (12-13 m from the goal at its peak), and the search finds
+corrections of its first 4 s that keep it within 3 m. The fourth flies the baseline that spins up on two rotors first
 (`BaselineConfig.two_rotor_below`) at that corner and searches nothing (`--only` alone).
 Writes its table into RESULTS.md.
 """
@@ -200,9 +200,10 @@ def main(argv: list[str] | None = None) -> None:
     case = Case("hover", failed_rotor=args.rotor, start=args.start, **parse_vehicle(args.vehicle))
     who_text, evaluated, traceable = build_controller(args, case)
     run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
-    crashed = np.nonzero(np.asarray(run.per_seed["crashed"]).reshape(-1))[0].tolist()
+    crash_mask = np.asarray(run.per_seed["crashed"]).reshape(-1)
+    crashed = np.nonzero(crash_mask)[0].tolist()
     targets = crashed if args.only is None else args.only
-    flown = np.asarray(run.per_seed["rmse"]).reshape(-1)[np.asarray(run.per_seed["crashed"]).reshape(-1) == 0]
+    flown = np.asarray(run.per_seed["rmse"]).reshape(-1)[~crash_mask]
     others = (f" (the {flown.size} others: rmse mean {flown.mean():.3f} m, worst {flown.max():.3f} m)"
               if flown.size and crashed else "")
     listed = f" {crashed}" if len(crashed) <= 20 else ""

@@ -397,12 +397,12 @@ class BaselineController:
                                        spin_rate=spin_sign * rate)
             except RuntimeError as e:
                 raise RuntimeError(f"no baseline design at the schedule's spin rate {rate:.1f} rad/s: {e}") from e
-            _, _, ad, bd = linearize(design, eq)
-            k, _ = dlqr(ad, bd, q, r)
+            model = linearize(design, eq)
+            k, _ = dlqr(model[2], model[3], q, r)
             gains.append(k)
             refs.append(np.concatenate([eq.body_rates[:2], eq.axis[:2], eq.rotor_speed]))
-            if rate == spin:
-                self.A, self.B, self.Ad, self.Bd, self.K = *linearize(p, eq), k
+            if rate == spin:  # never a two-rotor point (two_rotor_below <= spin): design is p
+                self.A, self.B, self.Ad, self.Bd, self.K = *model, k
         self.schedule_rates = np.asarray(rates)
         self.schedule_gains = np.stack(gains)  # (S, 3, 10)
         self.schedule_refs = np.stack(refs)  # (S, 8): p, q, n_x, n_y, w_1..4

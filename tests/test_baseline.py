@@ -91,8 +91,8 @@ HEAVY_CORNER = Case("hover", failed_rotor=1, mass_scale=1.2, inertia_scale=1.2, 
 
 
 def test_a_heavy_vehicle_spins_up_on_two_rotors_then_hovers_on_three():
-    """Designed on the true vehicle: on three rotors alone it tips over while it spins up and
-    falls past 3 m; with two-rotor designs below 12 rad/s (two_rotor_below) it flies."""
+    """Designed on the true vehicle: with three-rotor designs alone it is more than 3 m from
+    the goal within 5 s; with two-rotor designs below 12 rad/s (two_rotor_below) it is not."""
     from quadjax.baseline import two_rotor_design_vehicle
 
     vehicle = HEAVY_CORNER.vehicle(make_params("paper"))
