@@ -75,6 +75,9 @@ class TrainConfig:
     """With `param_corner_fraction`: for a corner vehicle, the probability that each factor sits at
     the high end of its range, in `randomization.PARAM_SCALE_RANGES` order (mass, inertia,
     k_thrust, k_torque, motor_tau, k_yaw); () is 1/2 for each."""
+    param_corner_spread: float = 0.0
+    """With `param_corner_fraction`: a corner vehicle's factors lie uniformly within this share of
+    their range from their end (`randomize_params`' corner_spread; 0: exactly at the corner)."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -213,7 +216,8 @@ class TrainConfig:
         if not self.randomize_params:
             return None
         return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction,
-                                 corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.param_corner_high)))
+                                 corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.param_corner_high)),
+                                 corner_spread=self.param_corner_spread)
 
     def env_config(self, episode_length: int | None = None) -> EnvConfig:
         """The training task as an EnvConfig."""
@@ -283,6 +287,9 @@ class TrainConfig:
         need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
              "needs randomize_params = true")
         need(self.param_corner_fraction > 0.0 or not self.param_corner_high, "param_corner_high",
+             "has no effect with param_corner_fraction = 0")
+        need(0.0 <= self.param_corner_spread <= 1.0, "param_corner_spread", "must be in [0, 1]")
+        need(self.param_corner_fraction > 0.0 or self.param_corner_spread == 0.0, "param_corner_spread",
              "has no effect with param_corner_fraction = 0")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
              "must be finite and >= 0")

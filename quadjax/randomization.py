@@ -46,7 +46,8 @@ def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> Qu
 
 
 def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float | jax.Array = 0.0,
-                     corner_high: dict[str, float] | None = None) -> QuadParams:
+                     corner_high: dict[str, float] | None = None,
+                     corner_spread: float | jax.Array = 0.0) -> QuadParams:
     """One randomised vehicle (the robust preset's domain randomisation).
 
     Every factor is drawn independently and uniformly:
@@ -56,7 +57,10 @@ def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float 
     factor at its low or high end, independently (the vehicles the corners scenario flies,
     and the hardest to fly; 0, the default, never draws one). The high end's probability
     is 1/2, or `corner_high[name]` for the factors it names: to train more often on the
-    corners a policy still fails.
+    corners a policy still fails. With `corner_spread` > 0 a corner vehicle's factors lie
+    uniformly within that share of their range from the end drawn (0.25: mass in
+    [1.1, 1.2] at the high end) instead of exactly at it: vehicles on the way to a corner
+    a policy still crashes at, whose flights it can learn from.
     Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
     speeds of the reset follow the drawn vehicle, as its own trim would."""
     high = {name: 0.5 for name in PARAM_SCALE_RANGES}
@@ -68,11 +72,15 @@ def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float 
         high[name] = p
     keys = jax.random.split(key, len(PARAM_SCALE_RANGES))
     corner_key, *end_keys = jax.random.split(jax.random.fold_in(key, 1), len(PARAM_SCALE_RANGES) + 1)
+    spread_keys = jax.random.split(jax.random.fold_in(key, 2), len(PARAM_SCALE_RANGES))
     at_corner = jax.random.uniform(corner_key) < corner_fraction
     scales = {}
-    for (name, (lo, hi)), k_uniform, k_end in zip(PARAM_SCALE_RANGES.items(), keys, end_keys, strict=True):
+    for (name, (lo, hi)), k_uniform, k_end, k_spread in zip(PARAM_SCALE_RANGES.items(), keys, end_keys, spread_keys,
+                                                             strict=True):
         uniform = jax.random.uniform(k_uniform, (), minval=lo, maxval=hi)
-        scales[name] = jnp.where(at_corner, jnp.where(jax.random.bernoulli(k_end, high[name]), hi, lo), uniform)
+        inward = corner_spread * (hi - lo) * jax.random.uniform(k_spread)  # 0 at the corner itself
+        end = jnp.where(jax.random.bernoulli(k_end, high[name]), hi - inward, lo + inward)
+        scales[name] = jnp.where(at_corner, end, uniform)
     return scale_params(params, scales)
 
 

@@ -113,6 +113,32 @@ def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
         load_preset("robust").replace(param_corner_high=(0.5,) * 6).validate()
 
 
+def test_corner_spread_draws_corner_vehicles_near_their_corner():
+    nominal = make_params("paper")
+    keys = jax.random.split(jax.random.PRNGKey(3), 2000)
+    bias = {"mass": 0.9, "k_thrust": 0.1}
+    near = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias, 0.25))(keys), nominal)
+    exact = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias))(keys), nominal)
+    for name, (lo, hi) in PARAM_SCALE_RANGES.items():
+        got, end = near[name][:, 0] if name == "inertia" else near[name], exact[name]
+        end = end[:, 0] if name == "inertia" else end
+        high = np.isclose(end, hi)
+        # Each factor lies within a quarter of its range from the end drawn (the same end as
+        # with no spread), and fills that quarter.
+        inward = np.where(high, hi - got, got - lo) / (hi - lo)
+        assert inward.min() >= -1e-6 and inward.max() <= 0.25 + 1e-6, name
+        assert inward.max() > 0.24 and inward.min() < 0.01 and 0.1 < inward.mean() < 0.15, name
+    assert 0.87 < np.isclose(exact["mass"], 1.2).mean() < 0.93
+    config = load_preset("robust").replace(param_corner_fraction=1.0, param_corner_spread=0.25)
+    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
+    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
+    assert np.all((mass <= 0.9 + 1e-6) | (mass >= 1.1 - 1e-6)) and len(set(mass.tolist())) > 30
+    with pytest.raises(ValueError, match="param_corner_spread.*in \\[0, 1\\]"):
+        config.replace(param_corner_spread=1.5).validate()
+    with pytest.raises(ValueError, match="param_corner_spread.*no effect"):
+        load_preset("robust").replace(param_corner_spread=0.2).validate()
+
+
 def test_param_corners_are_the_64_distinct_corners():
     corners = param_corners()
     assert len(corners) == 64 and len({tuple(c.values()) for c in corners}) == 64
