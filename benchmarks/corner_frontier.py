@@ -1,0 +1,138 @@
+"""Where does a policy stop flying the heavy, weak vehicles? A sweep toward the corner.
+
+    python benchmarks/corner_frontier.py --policy policies/robust.npz
+    python benchmarks/corner_frontier.py --policy policies/robust.npz --vehicle inertia=1.2,k_yaw=0.5
+
+The 16 corners of the robust box with mass x1.2 and kT x0.8 crash every seed of the
+scenario report's corners. This flies hover with rotor 1 failed (SPEC section 5 seeds,
+40 s) on the vehicles between nominal and that corner, mass x(1 + 0.2 s) and
+kT x(1 - 0.2 s) for s = 0, 0.1, ..., 1 (the other factors nominal, or as --vehicle sets
+them), and puts next to each the PWM that the relaxed hover on two rotors needs (the
+opposite rotor off, equal neighbours, `baseline.solve_equilibrium` with opposite ratio 0),
+the smallest highest PWM of the three-rotor relaxed hovers (`baseline.relaxed_hover_pwm`),
+and the mean PWM the policy gives the neighbours and the opposite rotor from t = 1 s on, over
+the first --record seeds of each vehicle. A policy that flies on two rotors only crashes
+where the two-rotor hover runs out of thrust (its PWM near 1), though three rotors could
+still carry the vehicle.
+
+A second table flies the 64 corners of the box (as the scenario report does) and lists
+each one's two-rotor hover PWM and three-rotor margin next to the policy's crashes and
+worst rmse, the tightest margin first. Writes both tables into RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import machine_description, write_section  # noqa: E402
+from recoverability import parse_vehicle  # noqa: E402
+
+from quadjax.baseline import relaxed_hover_pwm, solve_equilibrium  # noqa: E402
+from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
+from quadjax.inference import Policy  # noqa: E402
+from quadjax.params import make_params  # noqa: E402
+from quadjax.scenarios import SCENARIOS  # noqa: E402
+
+STEPS = tuple(i / 10 for i in range(11))
+"""Positions s along the line from nominal (0) to the heavy, weak corner (1)."""
+SETTLE_S = 1.0
+"""The policy's PWMs are averaged from this time on (after the first spin-up)."""
+
+
+def line_case(s: float, others: dict[str, float]) -> Case:
+    """Hover, rotor 1 failed, on the vehicle at `s` of the way to mass x1.2, kT x0.8."""
+    return Case("hover", failed_rotor=1, mass_scale=round(1 + 0.2 * s, 6), k_thrust_scale=round(1 - 0.2 * s, 6),
+                **others)
+
+
+def two_rotor_pwm(case: Case) -> float:
+    """Neighbours' PWM in the relaxed hover on two rotors (may exceed 1: no such hover)."""
+    vehicle = case.vehicle(make_params("paper"))
+    eq = solve_equilibrium(vehicle.replace(w_max=1e9), case.failed_rotor, 0.0)
+    return float(np.max(eq.rotor_speed)) / float(vehicle.w_max)
+
+
+def margins(case: Case) -> tuple[float, float]:
+    """(two-rotor hover PWM, three-rotor margin PWM) of the case's vehicle, rotor 1 failed."""
+    return two_rotor_pwm(case), relaxed_hover_pwm(case.vehicle(make_params("paper")))[0]
+
+
+def corner_table(policy: Policy, seeds: int) -> str:
+    """The 64 corners, tightest three-rotor margin first: margins, crashes, worst rmse."""
+    cases = SCENARIOS["corners"]
+    run = run_cases(numpy_controller(policy), cases, seeds=seeds, record=0)
+    rows = []
+    for case, metrics in zip(cases, run.metrics, strict=True):
+        two, three = margins(case)
+        worst = "-" if metrics["crashes"] else f"{metrics['rmse_worst']:.3f}"
+        rows.append((-three, f"| {case.label.removeprefix('hover_rotor1_')} | {two:.3f} | {three:.3f} | "
+                             f"{metrics['crashes']}/{seeds} | {worst} |"))
+    return ("| corner | two-rotor hover PWM | three-rotor margin PWM | crashes | rmse worst (m) |\n"
+            "|---|---|---|---|---|\n" + "\n".join(row for _, row in sorted(rows)))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--policy", required=True, help="exported policy .npz")
+    parser.add_argument("--vehicle", default="", help="scales of the other factors, e.g. inertia=1.2,k_yaw=0.5")
+    parser.add_argument("--seeds", type=int, default=100)
+    parser.add_argument("--record", type=int, default=8, help="seeds per vehicle whose PWMs are averaged")
+    parser.add_argument("--no-corners", action="store_true", help="leave out the table of the 64 corners")
+    parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
+    args = parser.parse_args(argv)
+    others = parse_vehicle(args.vehicle)
+    if {"mass_scale", "k_thrust_scale"} & set(others):
+        parser.error("--vehicle sets the other factors; the sweep sets mass and k_thrust")
+    if not 1 <= args.record <= args.seeds:
+        parser.error(f"--record must be in [1, --seeds], got {args.record}")
+
+    t0 = time.perf_counter()
+    cases = [line_case(s, others) for s in STEPS]
+    policy = Policy.load(args.policy)
+    run = run_cases(numpy_controller(policy), cases, seeds=args.seeds, record=args.record)
+    rows = []
+    for i, (s, case, metrics) in enumerate(zip(STEPS, cases, run.metrics, strict=True)):
+        pwm, active, time_s = [], [], np.asarray(run.record.time)
+        for j in range(args.record):
+            flight = run.recorded(i, j)
+            pwm.append(np.asarray(flight.pwm)[:, 0])
+            active.append(np.asarray(flight.active)[:, 0].astype(bool) & (time_s >= SETTLE_S))
+        pwm, active = np.concatenate(pwm), np.concatenate(active)
+        flown = np.asarray(run.per_seed["rmse"])[i][~np.asarray(run.per_seed["crashed"])[i]]
+        two, three = margins(case)
+        rows.append(f"| {s:.1f} | {case.mass_scale:g} | {case.k_thrust_scale:g} | {two:.3f} | "
+                    f"{three:.3f} | {metrics['crashes']}/{args.seeds} | "
+                    + (f"{flown.mean():.3f} | {flown.max():.3f}" if flown.size else "- | -")
+                    + (f" | {pwm[active][:, [1, 3]].mean():.3f} | {pwm[active][:, 2].mean():.3f} |"
+                       if active.any() else " | - | - |"))
+        print(rows[-1], flush=True)
+    command = "python benchmarks/corner_frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    fixed = ", ".join(f"{k.removesuffix('_scale')} x{v:g}" for k, v in others.items()) or "nominal"
+    body = (f"## Toward the heavy, weak corner (`benchmarks/corner_frontier.py`)\n\n`{command}`\n\n"
+            f"Machine: {machine_description()}\n\n"
+            f"`{args.policy}`, hover with rotor 1 failed, {args.seeds} seeds of 40 s per vehicle, mass x(1 + 0.2 s) "
+            f"and kT x(1 - 0.2 s), other factors {fixed}. Two-rotor hover PWM: the neighbours' PWM in the relaxed "
+            "hover with the opposite rotor off (above 1: none). Three-rotor margin: the smallest highest PWM of the "
+            "relaxed hovers with the opposite rotor at 0..1 of a neighbour's thrust. The policy's PWMs: mean over "
+            f"t >= {SETTLE_S:g} s of the first {args.record} seeds' flights (while they last).\n\n"
+            "| s | mass | kT | two-rotor hover PWM | three-rotor margin PWM | crashes | rmse mean (m) | "
+            "rmse worst (m) | policy: neighbours' PWM | policy: opposite rotor's PWM |\n"
+            "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
+            + ("" if args.no_corners else
+               f"\n\nThe 64 corners of the box (hover, rotor 1 failed, {args.seeds} seeds of 40 s each), the tightest "
+               "three-rotor margin first:\n\n" + corner_table(policy, args.seeds))
+            + f"\n\nTotal {time.perf_counter() - t0:.0f} s.")
+    print(body)
+    if not args.no_record:
+        tag = "_".join(f"{k.removesuffix('_scale')}{v:g}" for k, v in others.items())
+        write_section(f"corner_frontier_{Path(args.policy).stem}" + (f"_{tag}" if tag else ""), body)
+
+
+if __name__ == "__main__":
+    main()
