@@ -17,7 +17,10 @@ still carry the vehicle.
 
 A second table flies the 64 corners of the box (as the scenario report does) and lists
 each one's two-rotor hover PWM and three-rotor margin next to the policy's crashes and
-worst rmse, the tightest margin first. Writes both tables into RESULTS.md.
+worst rmse, the tightest margin first. With --oracle it adds, for the corners that have no
+two-rotor hover, the relaxed-hover baseline designed on that true vehicle (an oracle no
+policy is: `ORACLE_CONFIG`, the design `benchmarks/recoverability.py` flies at such a corner)
+on the same seeds, or why it has no design there. Writes both tables into RESULTS.md.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine_description, write_section  # noqa: E402
 from recoverability import parse_vehicle  # noqa: E402
 
-from quadjax.baseline import relaxed_hover_pwm, solve_equilibrium  # noqa: E402
+from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm, solve_equilibrium  # noqa: E402
 from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
 from quadjax.params import make_params  # noqa: E402
@@ -43,6 +46,10 @@ STEPS = tuple(i / 10 for i in range(11))
 """Positions s along the line from nominal (0) to the heavy, weak corner (1)."""
 SETTLE_S = 1.0
 """The policy's PWMs are averaged from this time on (after the first spin-up)."""
+ORACLE_CONFIG = {"opposite_ratio": 0.2, "schedule": (8.0, 10.0, 28.0, 42.0), "two_rotor_below": 12.0,
+                 "max_tilt_deg": 6.0}
+"""--oracle: the baseline design for a vehicle with no two-rotor hover (spin up on two rotors
+below 12 rad/s, the opposite rotor at 0.2 of a neighbour's thrust in the hover)."""
 
 
 def line_case(s: float, others: dict[str, float]) -> Case:
@@ -63,18 +70,38 @@ def margins(case: Case) -> tuple[float, float]:
     return two_rotor_pwm(case), relaxed_hover_pwm(case.vehicle(make_params("paper")))[0]
 
 
-def corner_table(policy: Policy, seeds: int) -> str:
-    """The 64 corners, tightest three-rotor margin first: margins, crashes, worst rmse."""
+def _flown(metrics: dict, seeds: int) -> str:
+    """"crashes | worst rmse" cells of one case (rmse over the seeds that did not crash)."""
+    flown = "-" if metrics["crashes"] == seeds else f"{metrics['rmse_worst_flown']:.3f}"
+    return f"{metrics['crashes']}/{seeds} | {flown}"
+
+
+def oracle_cells(case: Case, seeds: int) -> str:
+    """The baseline designed on the case's true vehicle (`ORACLE_CONFIG`), flown on it."""
+    try:
+        oracle = BaselineController(case.vehicle(make_params("paper")),
+                                    BaselineConfig(failed_rotor=case.failed_rotor, **ORACLE_CONFIG))
+    except (RuntimeError, ValueError) as e:
+        return f"no design ({str(e).split(';')[0]}) | -"
+    return _flown(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
+
+
+def corner_table(policy: Policy, seeds: int, oracle: bool = False) -> str:
+    """The 64 corners, tightest three-rotor margin first: margins, crashes, worst rmse of the
+    flights that did not crash (and the oracle baseline's where no two-rotor hover exists)."""
     cases = SCENARIOS["corners"]
     run = run_cases(numpy_controller(policy), cases, seeds=seeds, record=0)
     rows = []
     for case, metrics in zip(cases, run.metrics, strict=True):
         two, three = margins(case)
-        worst = "-" if metrics["crashes"] else f"{metrics['rmse_worst']:.3f}"
+        extra = ""
+        if oracle:
+            extra = f" {oracle_cells(case, seeds)} |" if two > 1.0 else " | |"
         rows.append((-three, f"| {case.label.removeprefix('hover_rotor1_')} | {two:.3f} | {three:.3f} | "
-                             f"{metrics['crashes']}/{seeds} | {worst} |"))
-    return ("| corner | two-rotor hover PWM | three-rotor margin PWM | crashes | rmse worst (m) |\n"
-            "|---|---|---|---|---|\n" + "\n".join(row for _, row in sorted(rows)))
+                             f"{_flown(metrics, seeds)} |{extra}"))
+    head = "| corner | two-rotor hover PWM | three-rotor margin PWM | crashes | rmse worst, flown (m) |"
+    head += " oracle baseline: crashes | rmse worst, flown (m) |" if oracle else ""
+    return head + "\n" + "|---" * head.count(" | ") + "|---|\n" + "\n".join(row for _, row in sorted(rows))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -84,6 +111,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--record", type=int, default=8, help="seeds per vehicle whose PWMs are averaged")
     parser.add_argument("--no-corners", action="store_true", help="leave out the table of the 64 corners")
+    parser.add_argument("--oracle", action="store_true", help="corners table: add the baseline designed on each "
+                        "corner that has no two-rotor hover (ORACLE_CONFIG)")
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
     others = parse_vehicle(args.vehicle)
@@ -126,7 +155,9 @@ def main(argv: list[str] | None = None) -> None:
             "|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
             + ("" if args.no_corners else
                f"\n\nThe 64 corners of the box (hover, rotor 1 failed, {args.seeds} seeds of 40 s each), the tightest "
-               "three-rotor margin first:\n\n" + corner_table(policy, args.seeds))
+               "three-rotor margin first" + (f"; oracle: the baseline designed on the true vehicle with {ORACLE_CONFIG}"
+                                             if args.oracle else "") + ":\n\n"
+               + corner_table(policy, args.seeds, args.oracle))
             + f"\n\nTotal {time.perf_counter() - t0:.0f} s.")
     print(body)
     if not args.no_record:
