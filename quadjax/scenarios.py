@@ -135,7 +135,10 @@ def robust_targets(results: dict, policy: str, reference: str | None = None, hov
         add("no crash on the saddle with wind up to 5 m/s", f"most crashes {crashes:g} ({case})", crashes == 0)
     if "corners" in sc:
         rmse, case = _worst(m, sc["corners"], "rmse_worst")
-        add(f"hover worst-seed rmse <= {hover_rmse} m at every parameter corner", f"{rmse:.3f} m ({case})",
+        crashing = sum(m[lab]["crashes"] > 0 for lab in sc["corners"])
+        meeting = sum(m[lab]["crashes"] == 0 and float(m[lab]["rmse_worst"]) <= hover_rmse for lab in sc["corners"])
+        add(f"hover worst-seed rmse <= {hover_rmse} m at every parameter corner",
+            f"{crashing} of {len(sc['corners'])} corners crash, {meeting} meet it; worst {rmse:.3f} m ({case})",
             rmse <= hover_rmse)
     if "paper" in sc and reference is not None:
         ref = results["controllers"][reference]["metrics"]
@@ -152,9 +155,17 @@ def _cell(metrics: dict, seeds: int) -> str:
     return f"{metrics['crashes']}/{seeds} | {fmt(metrics['rmse_worst_flown'])} | {fmt(metrics['rmse_mean_flown'])}"
 
 
+def _case_rows(results: dict, labels: list[str]) -> list[str]:
+    """One table row per case: crashes / worst / mean rmse of each controller."""
+    names, seeds = list(results["controllers"]), results["seeds"]
+    return [f"| {lab} | " + " | ".join(_cell(results["controllers"][n]["metrics"][lab], seeds) for n in names) + " |"
+            for lab in labels]
+
+
 def scenario_tables(results: dict) -> str:
     """Markdown: per scenario, crashes / worst rmse / mean rmse (flown seeds) of each controller.
-    The corners scenario is summarised over all corners and over the corners flown without a crash."""
+    The corners scenario is summarised over all corners and over the corners flown without a crash,
+    then listed corner by corner."""
     names = list(results["controllers"])
     seeds = results["seeds"]
     head = "| case | " + " | ".join(f"{n}: crashes | worst rmse (m) | mean rmse (m)" for n in names) + " |"
@@ -179,10 +190,10 @@ def scenario_tables(results: dict) -> str:
                     mean_text = f"{np.mean(flown):.3f}" if flown else "-"
                     row.append(f"{crashes}/{seeds * len(chosen)} in {len(chosen)} corners | {worst_text} | {mean_text}")
                 parts.append("| " + " | ".join(row) + " |")
+            parts += ["", "Each corner:", "", head, rule]
+            parts += _case_rows(results, labels)
         else:
-            for lab in labels:
-                parts.append(f"| {lab} | " + " | ".join(_cell(results["controllers"][n]["metrics"][lab], seeds)
-                                                        for n in names) + " |")
+            parts += _case_rows(results, labels)
         parts.append("")
     return "\n".join(parts)
 

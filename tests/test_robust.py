@@ -244,6 +244,10 @@ def test_robust_targets_pass_and_fail_on_the_right_figures():
     assert len(failed) == 4  # hover rmse (rotors, corners), the wind crash, the paper ratio
     assert any("saddle_wind5_rotor1" in t["figure"] for t in failed.values())
     assert any("1.30" in t["figure"] for t in failed.values())
+    # The corners figure counts the corners that crash and those that meet the rmse bound.
+    corner = robust_targets(_fake_results("hover_rotor1_mass0.8_inertia0.8_kT0.8_kQ0.8_tau0.7_kyaw0.5"), "robust")
+    figure = next(t["figure"] for t in corner if "corner" in t["criterion"])
+    assert figure.startswith("1 of 64 corners crash, 63 meet it")
 
 
 def test_scenarios_cli_plumbing(tmp_path, capsys):
