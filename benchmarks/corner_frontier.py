@@ -8,7 +8,7 @@ scenario report's corners. This flies hover with rotor 1 failed (SPEC section 5 
 40 s) on the vehicles between nominal and that corner, mass x(1 + 0.2 s) and
 kT x(1 - 0.2 s) for s = 0, 0.1, ..., 1 (the other factors nominal, or as --vehicle sets
 them), and puts next to each the PWM that the relaxed hover on two rotors needs (the
-opposite rotor off, equal neighbours, `baseline.solve_equilibrium` with opposite ratio 0),
+opposite rotor off, equal neighbours: `baseline.relaxed_hover_pwm` with ratios=(0,)),
 the smallest highest PWM of the three-rotor relaxed hovers (`baseline.relaxed_hover_pwm`),
 and the mean PWM the policy gives the neighbours and the opposite rotor from t = 1 s on, over
 the first --record seeds of each vehicle. A policy that flies on two rotors only crashes
@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine_description, write_section  # noqa: E402
 from recoverability import parse_vehicle  # noqa: E402
 
-from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm, solve_equilibrium  # noqa: E402
+from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm  # noqa: E402
 from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
 from quadjax.params import make_params  # noqa: E402
@@ -58,16 +58,12 @@ def line_case(s: float, others: dict[str, float]) -> Case:
                 **others)
 
 
-def two_rotor_pwm(case: Case) -> float:
-    """Neighbours' PWM in the relaxed hover on two rotors (may exceed 1: no such hover)."""
-    vehicle = case.vehicle(make_params("paper"))
-    eq = solve_equilibrium(vehicle.replace(w_max=1e9), case.failed_rotor, 0.0)
-    return float(np.max(eq.rotor_speed)) / float(vehicle.w_max)
-
-
 def margins(case: Case) -> tuple[float, float]:
-    """(two-rotor hover PWM, three-rotor margin PWM) of the case's vehicle, rotor 1 failed."""
-    return two_rotor_pwm(case), relaxed_hover_pwm(case.vehicle(make_params("paper")))[0]
+    """(two-rotor hover PWM, three-rotor margin PWM) of the case's vehicle and failed rotor
+    (`relaxed_hover_pwm` with the opposite rotor off, and over opposite ratios 0..1)."""
+    vehicle = case.vehicle(make_params("paper"))
+    return (relaxed_hover_pwm(vehicle, case.failed_rotor, ratios=(0.0,))[0],
+            relaxed_hover_pwm(vehicle, case.failed_rotor)[0])
 
 
 def _flown(metrics: dict, seeds: int) -> str:
