@@ -1,26 +1,29 @@
-"""Where does a policy stop flying the heavy, weak vehicles? A sweep toward the corner.
+"""Where does a policy stop flying the heavy, weak vehicles? A sweep toward mass x1.2, kT x0.8.
 
     python benchmarks/corner_frontier.py --policy policies/robust.npz
     python benchmarks/corner_frontier.py --policy policies/robust.npz --vehicle inertia=1.2,k_yaw=0.5
 
-The 16 corners of the robust box with mass x1.2 and kT x0.8 crash every seed of the
-scenario report's corners. This flies hover with rotor 1 failed (SPEC section 5 seeds,
-40 s) on the vehicles between nominal and that corner, mass x(1 + 0.2 s) and
-kT x(1 - 0.2 s) for s = 0, 0.1, ..., 1 (the other factors nominal, or as --vehicle sets
-them), and puts next to each the PWM that the relaxed hover on two rotors needs (the
-opposite rotor off, equal neighbours: `baseline.relaxed_hover_pwm` with ratios=(0,)),
-the smallest highest PWM of the three-rotor relaxed hovers (`baseline.relaxed_hover_pwm`),
-and the mean PWM the policy gives the neighbours and the opposite rotor from t = 1 s on, over
-the first --record seeds of each vehicle. A policy that flies on two rotors only crashes
-where the two-rotor hover runs out of thrust (its PWM near 1), though three rotors could
-still carry the vehicle.
+The 16 corners of the robust box with mass x1.2 and kT x0.8 crash every seed of the scenario
+report's corners. This flies hover with rotor 1 failed (SPEC section 5 seeds, 40 s) on the
+vehicles from nominal to mass x1.2, kT x0.8, mass x(1 + 0.2 s) and kT x(1 - 0.2 s) for s =
+0, 0.1, ..., 1 (the other factors nominal, or as --vehicle sets them: s = 1 is one of those
+corners only when --vehicle puts every other factor at an end), and puts next to each the
+PWM that the relaxed hover on two rotors needs (the opposite rotor off, equal neighbours:
+`baseline.relaxed_hover_pwm` with ratios=(0,)), the smallest highest PWM of the three-rotor
+relaxed hovers (`baseline.relaxed_hover_pwm`), and the mean PWM the policy gives the
+neighbours and the opposite rotor from t = 1 s on, over the first --record seeds of each
+vehicle. On this line, a policy that flies on two rotors only must crash once the two-rotor
+hover runs out of thrust (its PWM near 1), though three rotors could still carry the
+vehicle.
 
-A second table flies the 64 corners of the box (as the scenario report does) and lists
-each one's two-rotor hover PWM and three-rotor margin next to the policy's crashes and
-worst rmse, the tightest margin first. With --oracle it adds, for the corners that have no
+A second table flies the 64 corners of the box (as the scenario report does) and lists each
+one's two-rotor hover PWM and three-rotor margin next to the policy's crashes and worst
+rmse, the tightest margin first. With --oracle it adds, for the corners that have no
 two-rotor hover, the relaxed-hover baseline designed on that true vehicle (an oracle no
-policy is: `ORACLE_CONFIG`, the design `benchmarks/recoverability.py` flies at such a corner)
-on the same seeds, or why it has no design there. Writes both tables into RESULTS.md.
+policy is: `ORACLE_CONFIG`, the design `benchmarks/recoverability.py` flies at such a
+corner; where its opposite ratio has no hover under w_max, the same design at the corner's
+own best ratio, the one of its three-rotor margin) on the same seeds, or why it has no
+design there. Writes both tables into RESULTS.md.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from quadjax.params import make_params  # noqa: E402
 from quadjax.scenarios import SCENARIOS  # noqa: E402
 
 STEPS = tuple(i / 10 for i in range(11))
-"""Positions s along the line from nominal (0) to the heavy, weak corner (1)."""
+"""Positions s along the line from nominal (0) to mass x1.2, kT x0.8 (1)."""
 SETTLE_S = 1.0
 """The policy's PWMs are averaged from this time on (after the first spin-up)."""
 ORACLE_CONFIG = {"opposite_ratio": 0.2, "schedule": (8.0, 10.0, 28.0, 42.0), "two_rotor_below": 12.0,
@@ -53,7 +56,7 @@ below 12 rad/s, the opposite rotor at 0.2 of a neighbour's thrust in the hover).
 
 
 def line_case(s: float, others: dict[str, float]) -> Case:
-    """Hover, rotor 1 failed, on the vehicle at `s` of the way to mass x1.2, kT x0.8."""
+    """Hover, rotor 1 failed, on the vehicle at `s` of the way to mass x1.2, kT x0.8 (`others` as given)."""
     return Case("hover", failed_rotor=1, mass_scale=round(1 + 0.2 * s, 6), k_thrust_scale=round(1 - 0.2 * s, 6),
                 **others)
 
@@ -73,13 +76,21 @@ def _flown(metrics: dict, seeds: int) -> str:
 
 
 def oracle_cells(case: Case, seeds: int) -> str:
-    """The baseline designed on the case's true vehicle (`ORACLE_CONFIG`), flown on it."""
+    """The baseline designed on the case's true vehicle (`ORACLE_CONFIG`; at the vehicle's best
+    opposite ratio where that one has no hover under w_max), flown on it."""
+    vehicle = case.vehicle(make_params("paper"))
+    config = dict(ORACLE_CONFIG)
     try:
-        oracle = BaselineController(case.vehicle(make_params("paper")),
-                                    BaselineConfig(failed_rotor=case.failed_rotor, **ORACLE_CONFIG))
-    except (RuntimeError, ValueError) as e:
-        return f"no design ({str(e).split(';')[0]}) | -"
-    return _flown(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
+        oracle = BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **config))
+    except (RuntimeError, ValueError):
+        config["opposite_ratio"] = relaxed_hover_pwm(vehicle, case.failed_rotor)[1]
+        try:
+            oracle = BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **config))
+        except (RuntimeError, ValueError) as e:
+            return f"no design at ratio {config['opposite_ratio']:g} ({str(e).split(';')[0]}) | -"
+    flown = _flown(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
+    ratio = config["opposite_ratio"]
+    return flown if ratio == ORACLE_CONFIG["opposite_ratio"] else f"ratio {ratio:g}: {flown}"
 
 
 def corner_table(policy: Policy, seeds: int, oracle: bool = False) -> str:
@@ -111,6 +122,8 @@ def main(argv: list[str] | None = None) -> None:
                         "corner that has no two-rotor hover (ORACLE_CONFIG)")
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
+    if args.oracle and args.no_corners:
+        parser.error("--oracle adds a column to the corners table, which --no-corners leaves out")
     others = parse_vehicle(args.vehicle)
     if {"mass_scale", "k_thrust_scale"} & set(others):
         parser.error("--vehicle sets the other factors; the sweep sets mass and k_thrust")
@@ -139,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
         print(rows[-1], flush=True)
     command = "python benchmarks/corner_frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])
     fixed = ", ".join(f"{k.removesuffix('_scale')} x{v:g}" for k, v in others.items()) or "nominal"
-    body = (f"## Toward the heavy, weak corner (`benchmarks/corner_frontier.py`)\n\n`{command}`\n\n"
+    body = (f"## Toward mass x1.2, kT x0.8 (`benchmarks/corner_frontier.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"`{args.policy}`, hover with rotor 1 failed, {args.seeds} seeds of 40 s per vehicle, mass x(1 + 0.2 s) "
             f"and kT x(1 - 0.2 s), other factors {fixed}. Two-rotor hover PWM: the neighbours' PWM in the relaxed "

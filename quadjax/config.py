@@ -77,7 +77,8 @@ class TrainConfig:
     k_thrust, k_torque, motor_tau, k_yaw); () is 1/2 for each."""
     param_corner_spread: float = 0.0
     """With `param_corner_fraction`: a corner vehicle's factors lie uniformly within this share of
-    their range from their end (`randomize_params`' corner_spread; 0: exactly at the corner)."""
+    their range from their end (`randomize_params`' corner_spread; 0: exactly at the corner; at most
+    0.5, where the bands of the two ends meet)."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -288,7 +289,8 @@ class TrainConfig:
              "needs randomize_params = true")
         need(self.param_corner_fraction > 0.0 or not self.param_corner_high, "param_corner_high",
              "has no effect with param_corner_fraction = 0")
-        need(0.0 <= self.param_corner_spread <= 1.0, "param_corner_spread", "must be in [0, 1]")
+        need(0.0 <= self.param_corner_spread <= 0.5, "param_corner_spread",
+             "must be in [0, 0.5] (above, the bands at the two ends of a range overlap)")
         need(self.param_corner_fraction > 0.0 or self.param_corner_spread == 0.0, "param_corner_spread",
              "has no effect with param_corner_fraction = 0")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",

@@ -59,8 +59,9 @@ def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float 
     is 1/2, or `corner_high[name]` for the factors it names: to train more often on the
     corners a policy still fails. With `corner_spread` > 0 a corner vehicle's factors lie
     uniformly within that share of their range from the end drawn (0.25: mass in
-    [1.1, 1.2] at the high end) instead of exactly at it: vehicles on the way to a corner
-    a policy still crashes at, whose flights it can learn from.
+    [1.1, 1.2] at the high end; up to 0.5, where the two ends' bands meet) instead of exactly
+    at it: vehicles on the way to a corner a policy still crashes at, whose flights it can
+    learn from.
     Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
     speeds of the reset follow the drawn vehicle, as its own trim would."""
     high = {name: 0.5 for name in PARAM_SCALE_RANGES}

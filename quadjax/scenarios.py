@@ -137,9 +137,10 @@ def robust_targets(results: dict, policy: str, reference: str | None = None, hov
         rmse, case = _worst(m, sc["corners"], "rmse_worst")
         crashing = sum(m[lab]["crashes"] > 0 for lab in sc["corners"])
         meeting = sum(m[lab]["crashes"] == 0 and float(m[lab]["rmse_worst"]) <= hover_rmse for lab in sc["corners"])
+        above = len(sc["corners"]) - crashing - meeting
         add(f"hover worst-seed rmse <= {hover_rmse} m at every parameter corner",
-            f"{crashing} of {len(sc['corners'])} corners crash, {meeting} meet it; worst {rmse:.3f} m ({case})",
-            rmse <= hover_rmse)
+            f"{crashing} of {len(sc['corners'])} corners crash, {above} fly above {hover_rmse} m, {meeting} within; "
+            f"worst {rmse:.3f} m ({case})", crashing == 0 and rmse <= hover_rmse)
     if "paper" in sc and reference is not None:
         ref = results["controllers"][reference]["metrics"]
         ratios = {lab: float(m[lab]["rmse_mean"]) / float(ref[lab]["rmse_mean"]) for lab in sc["paper"]}

@@ -133,8 +133,8 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
     env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
     mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
     assert np.all((mass <= 0.9 + 1e-6) | (mass >= 1.1 - 1e-6)) and len(set(mass.tolist())) > 30
-    with pytest.raises(ValueError, match="param_corner_spread.*in \\[0, 1\\]"):
-        config.replace(param_corner_spread=1.5).validate()
+    with pytest.raises(ValueError, match="param_corner_spread.*in \\[0, 0.5\\]"):
+        config.replace(param_corner_spread=0.6).validate()
     with pytest.raises(ValueError, match="param_corner_spread.*no effect"):
         load_preset("robust").replace(param_corner_spread=0.2).validate()
 
@@ -230,7 +230,8 @@ def _fake_results(crash_case: str | None = None, rmse: float = 0.05, ratio: floa
     for ctrl, scale in (("robust", ratio), ("paper", 1.0)):
         metrics = {}
         for c in scenario_cases(names):
-            metrics[c.label] = {"crashes": int(c.label == crash_case and ctrl == "robust"), "rmse_worst": rmse,
+            crashed = c.label == crash_case and ctrl == "robust"
+            metrics[c.label] = {"crashes": int(crashed), "rmse_worst": float("inf") if crashed else rmse,
                                 "rmse_mean": 0.1 * scale}
         results["controllers"][ctrl] = {"metrics": metrics}
     return results
@@ -244,10 +245,13 @@ def test_robust_targets_pass_and_fail_on_the_right_figures():
     assert len(failed) == 4  # hover rmse (rotors, corners), the wind crash, the paper ratio
     assert any("saddle_wind5_rotor1" in t["figure"] for t in failed.values())
     assert any("1.30" in t["figure"] for t in failed.values())
-    # The corners figure counts the corners that crash and those that meet the rmse bound.
-    corner = robust_targets(_fake_results("hover_rotor1_mass0.8_inertia0.8_kT0.8_kQ0.8_tau0.7_kyaw0.5"), "robust")
-    figure = next(t["figure"] for t in corner if "corner" in t["criterion"])
-    assert figure.startswith("1 of 64 corners crash, 63 meet it")
+    # The corners figure counts the corners that crash, those flown above the bound and those within it.
+    results = _fake_results("hover_rotor1_mass0.8_inertia0.8_kT0.8_kQ0.8_tau0.7_kyaw0.5")
+    results["controllers"]["robust"]["metrics"]["hover_rotor1_mass1.2_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw2"][
+        "rmse_worst"] = 0.12
+    corner = next(t for t in robust_targets(results, "robust") if "corner" in t["criterion"])
+    assert corner["figure"].startswith("1 of 64 corners crash, 1 fly above 0.1 m, 62 within; worst inf m")
+    assert not corner["passed"]
 
 
 def test_scenarios_cli_plumbing(tmp_path, capsys):
