@@ -20,3 +20,10 @@ def write_section(name: str, body: str) -> None:
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
     RESULTS.write_text(text)
+
+
+def crashes_and_worst(metrics: dict, seeds: int) -> str:
+    """"crashes/seeds | worst rmse" table cells of one evaluated case (`run_cases` metrics; the
+    rmse over the seeds that did not crash, "-" if all did)."""
+    worst = "-" if metrics["crashes"] == seeds else f"{metrics['rmse_worst_flown']:.3f}"
+    return f"{metrics['crashes']}/{seeds} | {worst}"

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import machine_description, write_section  # noqa: E402
+from _report import crashes_and_worst, machine_description, write_section  # noqa: E402
 from recoverability import parse_vehicle  # noqa: E402
 
 from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm  # noqa: E402
@@ -69,12 +69,6 @@ def margins(case: Case) -> tuple[float, float]:
             relaxed_hover_pwm(vehicle, case.failed_rotor)[0])
 
 
-def _flown(metrics: dict, seeds: int) -> str:
-    """"crashes | worst rmse" cells of one case (rmse over the seeds that did not crash)."""
-    flown = "-" if metrics["crashes"] == seeds else f"{metrics['rmse_worst_flown']:.3f}"
-    return f"{metrics['crashes']}/{seeds} | {flown}"
-
-
 def oracle_cells(case: Case, seeds: int) -> str:
     """The baseline designed on the case's true vehicle (`ORACLE_CONFIG`; at the vehicle's best
     opposite ratio where that one has no hover under w_max), flown on it."""
@@ -88,7 +82,7 @@ def oracle_cells(case: Case, seeds: int) -> str:
             oracle = BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **config))
         except (RuntimeError, ValueError) as e:
             return f"no design at ratio {config['opposite_ratio']:g} ({str(e).split(';')[0]}) | -"
-    flown = _flown(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
+    flown = crashes_and_worst(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
     ratio = config["opposite_ratio"]
     return flown if ratio == ORACLE_CONFIG["opposite_ratio"] else f"ratio {ratio:g}: {flown}"
 
@@ -105,7 +99,7 @@ def corner_table(policy: Policy, seeds: int, oracle: bool = False) -> str:
         if oracle:
             extra = f" {oracle_cells(case, seeds)} |" if two > 1.0 else " | |"
         rows.append((-three, f"| {case.label.removeprefix('hover_rotor1_')} | {two:.3f} | {three:.3f} | "
-                             f"{_flown(metrics, seeds)} |{extra}"))
+                             f"{crashes_and_worst(metrics, seeds)} |{extra}"))
     head = "| corner | two-rotor hover PWM | three-rotor margin PWM | crashes | rmse worst, flown (m) |"
     head += " oracle baseline: crashes | rmse worst, flown (m) |" if oracle else ""
     return head + "\n" + "|---" * head.count(" | ") + "|---|\n" + "\n".join(row for _, row in sorted(rows))
@@ -142,11 +136,11 @@ def main(argv: list[str] | None = None) -> None:
             pwm.append(np.asarray(flight.pwm)[:, 0])
             active.append(np.asarray(flight.active)[:, 0].astype(bool) & (time_s >= SETTLE_S))
         pwm, active = np.concatenate(pwm), np.concatenate(active)
-        flown = np.asarray(run.per_seed["rmse"])[i][~np.asarray(run.per_seed["crashed"])[i]]
         two, three = margins(case)
         rows.append(f"| {s:.1f} | {case.mass_scale:g} | {case.k_thrust_scale:g} | {two:.3f} | "
                     f"{three:.3f} | {metrics['crashes']}/{args.seeds} | "
-                    + (f"{flown.mean():.3f} | {flown.max():.3f}" if flown.size else "- | -")
+                    + (f"{metrics['rmse_mean_flown']:.3f} | {metrics['rmse_worst_flown']:.3f}"
+                       if metrics["crashes"] < args.seeds else "- | -")
                     + (f" | {pwm[active][:, [1, 3]].mean():.3f} | {pwm[active][:, 2].mean():.3f} |"
                        if active.any() else " | - | - |"))
         print(rows[-1], flush=True)

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import machine_description, write_section  # noqa: E402
+from _report import crashes_and_worst, machine_description, write_section  # noqa: E402
 
 from quadjax.baseline import BaselineConfig, BaselineController, solve_equilibrium  # noqa: E402
 from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
@@ -43,11 +43,6 @@ def twin_cases(k_torque: float, motor_tau: float) -> dict[str, Case]:
     """Hover, rotor 1 failed, on each vehicle of `TWINS` with these kQ, tau and `K_YAW` scales."""
     return {name: Case("hover", failed_rotor=1, k_torque_scale=k_torque, motor_tau_scale=motor_tau,
                        k_yaw_scale=K_YAW, **scales) for name, scales in TWINS.items()}
-
-
-def _cells(metrics: dict, seeds: int) -> str:
-    worst = "-" if metrics["crashes"] == seeds else f"{metrics['rmse_worst_flown']:.3f}"
-    return f"{metrics['crashes']}/{seeds} | {worst}"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -73,8 +68,8 @@ def main(argv: list[str] | None = None) -> None:
             controllers[f"`{args.policy}`"] = numpy_controller(Policy.load(args.policy))
         for who, controller in controllers.items():
             light, heavy = run_cases(controller, flown, seeds=args.seeds, record=0).metrics
-            rows.append(f"| {k_torque:g}, {motor_tau:g} | {same} | {who} | {_cells(light, args.seeds)} | "
-                        f"{_cells(heavy, args.seeds)} |")
+            rows.append(f"| {k_torque:g}, {motor_tau:g} | {same} | {who} | {crashes_and_worst(light, args.seeds)} | "
+                        f"{crashes_and_worst(heavy, args.seeds)} |")
             print(rows[-1], flush=True)
     command = "python benchmarks/twin_corners.py " + " ".join(argv if argv is not None else sys.argv[1:])
     ratio = (TWINS["heavy"]["k_thrust_scale"] / TWINS["heavy"]["inertia_scale"]) / (

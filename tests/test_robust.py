@@ -119,10 +119,10 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
     bias = {"mass": 0.9, "k_thrust": 0.1}
     near = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias, 0.25))(keys), nominal)
     exact = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias))(keys), nominal)
+    for s in (near, exact):
+        s["inertia"] = s["inertia"][:, 0]  # one factor for the three axes
     for name, (lo, hi) in PARAM_SCALE_RANGES.items():
-        got, end = near[name][:, 0] if name == "inertia" else near[name], exact[name]
-        end = end[:, 0] if name == "inertia" else end
-        high = np.isclose(end, hi)
+        got, high = near[name], np.isclose(exact[name], hi)
         # Each factor lies within a quarter of its range from the end drawn (the same end as
         # with no spread), and fills that quarter.
         inward = np.where(high, hi - got, got - lo) / (hi - lo)
