@@ -8,6 +8,10 @@
     python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
         --max-tilt 6 --rotor 1 --start spec \\
         --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only
+    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \
+        --max-tilt 6 --rotor 1 --start spec \
+        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 \
+        --horizon 700 --tail 800 --iterations 3000 --lr 0.01 --objective rmse
 
 Flies the case (hover, the given rotor failed, the given start distribution, the vehicle
 scaled by --vehicle) on the SPEC evaluation seeds as `quadjax.evaluation.run_cases` does,
@@ -32,6 +36,9 @@ crashes (mass x1.2, kT x0.8) can be flown at all: the baseline designed on that 
 three rotors crashes every seed (12-13 m from the goal at its peak), and the search finds
 corrections of its first 4 s that keep it within 3 m. The fourth flies the baseline that spins up on two rotors first
 (`BaselineConfig.two_rotor_below`) at that corner and searches nothing (`--only` alone).
+`--objective rmse` searches for the smallest rmse over t >= 5 s instead (the fifth: how
+close to the corners criterion's 0.1 m a flight of that vehicle gets, 0.104 m for seed 0;
+`benchmarks/corner_reachability.py` asks it at every heavy, weak corner).
 Writes its table into RESULTS.md.
 """
 
@@ -82,10 +89,14 @@ def parse_vehicle(text: str) -> dict[str, float]:
 
 
 def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
-                lr: float) -> Callable[[int], dict[str, Any]]:
+                lr: float, objective: str = "peak") -> Callable[[int], dict[str, Any]]:
     """seed index -> peak goal error of the controller alone and with the best residual found,
     that residual ((horizon, 4) actions), and the whole 40 s flight with it scored as the
     evaluation scores it.
+    `objective` "peak" searches for a flight within the crash distance (a soft peak of the
+    goal error); "rmse" for the smallest rmse over the evaluation's window (t >= 5 s) of the
+    steps searched, with a penalty on goal errors above 0.8 of the crash distance, and keeps
+    the best iterate by that rmse among those within the crash distance.
     One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
     steps = int(round(DURATION_S / float(base.dt)))
@@ -100,6 +111,11 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     memory0 = controller.init(1)
     optimiser = optax.adam(lr)
     first_row = int(round(HOLD_TIME / float(base.dt)))  # the rmse window starts at this row (row 0: t = 0)
+    if objective not in ("peak", "rmse"):
+        raise ValueError(f"objective must be 'peak' or 'rmse', got {objective!r}")
+    if objective == "rmse" and horizon + tail < first_row + 100:
+        raise SystemExit(f"--objective rmse: --horizon + --tail must reach past the rmse window's start "
+                         f"(t = {HOLD_TIME:g} s) by at least 100 steps, got {horizon + tail}")
 
     def errors(residual, state0, length):
         padded = jnp.concatenate([residual, jnp.zeros((length - horizon, 4), residual.dtype)])
@@ -113,6 +129,9 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
 
     def loss(residual, state0):
         d = jnp.minimum(errors(residual, state0, horizon + tail), 2 * CRASH_DISTANCE)
+        if objective == "rmse":
+            over = jax.nn.relu(d - 0.8 * CRASH_DISTANCE)
+            return jnp.mean(d[first_row - 1:] ** 2) + 10.0 * jnp.mean(over ** 2)
         return 0.05 * jnp.mean(d ** 2) + jax.nn.logsumexp(20.0 * d) / 20.0  # a soft peak
 
     @jax.jit
@@ -120,7 +139,19 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         updates, opt_state = optimiser.update(jax.grad(loss)(residual, state0), opt_state)
         return optax.apply_updates(residual, updates), opt_state
 
-    peak = jax.jit(lambda residual, state0: errors(residual, state0, horizon + tail).max())
+    @jax.jit
+    def score(residual, state0):
+        """(peak goal error, rmse over the window) of the steps searched."""
+        d = errors(residual, state0, horizon + tail)
+        return d.max(), jnp.sqrt(jnp.mean(d[first_row - 1:] ** 2))
+
+    def rank(peak_and_rmse) -> float:
+        """What the search keeps the smallest of."""
+        peak, rmse = (float(x) for x in peak_and_rmse)
+        if objective == "peak":
+            return peak
+        return rmse if peak <= CRASH_DISTANCE else float("inf")
+
     whole = jax.jit(lambda residual, state0: errors(residual, state0, steps))
 
     def search(seed_index: int) -> dict[str, Any]:
@@ -128,18 +159,21 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
                               trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
                               wind_level=jnp.float32(case.wind_level), start=start)
         residual = jnp.zeros((horizon, 4), jnp.float32)
-        alone = float(peak(residual, state0))
-        best, best_residual, opt_state = alone, residual, optimiser.init(residual)
+        alone_scores = score(residual, state0)
+        alone = float(alone_scores[0])
+        best_rank, best_residual, opt_state = rank(alone_scores), residual, optimiser.init(residual)
         for i in range(1, iterations + 1):
             residual, opt_state = update(residual, opt_state, state0)
             if i % 25 == 0 or i == iterations:
-                found = float(peak(residual, state0))
-                if found < best:  # the search is not monotone: keep the best iterate, not the last
-                    best, best_residual = found, residual
+                found = rank(score(residual, state0))
+                if found < best_rank:  # the search is not monotone: keep the best iterate, not the last
+                    best_rank, best_residual = found, residual
+        best = float(score(best_residual, state0)[0])
         flight = np.asarray(whole(best_residual, state0))
         window = flight[first_row - 1:]
         return {"seed": seed_index, "alone": alone, "best": best, "residual": np.asarray(best_residual),
-                "flight_peak": float(flight.max()),
+                "flight_peak": float(flight.max()), "flight_at": {t: float(flight[int(round(t / float(base.dt))) - 1])
+                                                                  for t in (HOLD_TIME, 10.0, 20.0)},
                 "flight_rmse": float(np.sqrt(np.mean(window ** 2))) if flight.max() <= CRASH_DISTANCE else float("inf")}
     return search
 
@@ -191,6 +225,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tail", type=int, default=200, help="steps flown on by the controller alone in the search")
     parser.add_argument("--iterations", type=int, default=2000)
     parser.add_argument("--lr", type=float, default=0.02)
+    parser.add_argument("--objective", default="peak", choices=("peak", "rmse"),
+                        help="search for a flight within the crash distance (peak) or for the smallest rmse "
+                             "over t >= 5 s (rmse; --horizon + --tail must reach past 5 s)")
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
     if not args.baseline and (args.schedule or args.opposite_ratio or args.two_rotor_below or args.max_tilt):
@@ -210,7 +247,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash{listed}{others}; "
           f"searching {targets}")
     search = make_search(traceable, case, args.seeds, horizon=args.horizon, tail=args.tail,
-                         iterations=args.iterations, lr=args.lr)
+                         iterations=args.iterations, lr=args.lr, objective=args.objective)
     rows = []
     for i in targets:
         r = search(i)
@@ -221,15 +258,19 @@ def main(argv: list[str] | None = None) -> None:
             print(f"seed {i} crashes after the {args.horizon + args.tail} steps searched: raise --tail")
         rows.append(r)
         print(f"seed {i}: peak goal error {r['alone']:.3f} m alone, {r['best']:.3f} m with the best correction; "
-              f"its 40 s flight: peak {r['flight_peak']:.3f} m, rmse {r['flight_rmse']:.3f} m", flush=True)
+              f"its 40 s flight: peak {r['flight_peak']:.3f} m, rmse {r['flight_rmse']:.3f} m (goal error at t = "
+              + ", ".join(f"{t:g} s {e:.3f} m" for t, e in r["flight_at"].items()) + ")", flush=True)
     command = "python benchmarks/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
     table = "\n".join(f"| {r['seed']} | {'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
                       f"{'yes' if r['flight_peak'] <= CRASH_DISTANCE else 'not found'} | {r['flight_peak']:.3f} | "
                       f"{r['flight_rmse']:.3f} |" for r in rows)
     searched = (
         f" For each seed searched, a residual on the controller's action over the first {args.horizon} steps, then "
-        f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on a soft peak "
-        "of the goal error through the simulator. The best correction is then flown for 40 s (the controller alone "
+        f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on "
+        + ("a soft peak of the goal error" if args.objective == "peak" else
+           "the mean squared goal error over t >= 5 s of the steps searched (kept: the smallest such rmse within "
+           "3 m)")
+        + " through the simulator. The best correction is then flown for 40 s (the controller alone "
         "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
         "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
         "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
@@ -242,7 +283,8 @@ def main(argv: list[str] | None = None) -> None:
     print(body)
     if not args.no_record:
         name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
-        write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}", body)
+        suffix = "_rmse" if args.objective == "rmse" else ""
+        write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}{suffix}", body)
 
 
 if __name__ == "__main__":
