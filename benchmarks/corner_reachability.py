@@ -18,10 +18,13 @@ scored as the evaluation scores it).
 
 Any flight the search finds is a flight of the same simulator from the same start, so its
 rmse is an upper bound on the best one; the search is local, so it is no proof that a
-better flight does not exist. Measured (RESULTS.md): at the k_yaw x2 corners the best found
-stays far above 0.1 m; at mass x1.2, inertia x1.2, kT x0.8, kQ x1.2, tau x0.7, k_yaw x0.5
-(`recoverability.py --objective rmse`) 3000 Adam steps reach 0.104 m on seed 0 and are still
-falling. Writes its table into RESULTS.md.
+better flight does not exist. Measured (RESULTS.md, seed 0, 1000 Adam steps): at the 8 k_yaw
+x2 corners (PWM 0.993-0.998 on the busiest rotor) the oracle alone crashes every flight and
+the search finds a flight within 3 m at one corner only, with rmse 0.920 m, nine times the
+criterion (`recoverability.py` found 0.94-0.96 m for two seeds of another). At mass x1.2,
+inertia x1.2, kT x0.8, kQ x1.2, tau x0.7, k_yaw x0.5 (`recoverability.py --objective rmse`,
+3000 Adam steps) it reaches 0.104 m on seed 0 (1000 steps on a 500-step correction: 0.125 m),
+so whether 0.1 m can be reached there is open. Writes its table into RESULTS.md.
 """
 
 from __future__ import annotations

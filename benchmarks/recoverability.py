@@ -96,7 +96,8 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     `objective` "peak" searches for a flight within the crash distance (a soft peak of the
     goal error); "rmse" for the smallest rmse over the evaluation's window (t >= 5 s) of the
     steps searched, with a penalty on goal errors above 0.8 of the crash distance, and keeps
-    the best iterate by that rmse among those within the crash distance.
+    the best iterate by that rmse among those within the crash distance. From a flight that
+    crashes, "rmse" first searches as "peak" does until one within the crash distance is found.
     One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
     steps = int(round(DURATION_S / float(base.dt)))
@@ -127,16 +128,16 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
             return (state, memory), state.metrics["distance"]
         return jax.lax.scan(body, (state0, memory0), padded)[1]  # row k + 1 of the flight
 
-    def loss(residual, state0):
+    def loss(residual, state0, rmse_phase):
         d = jnp.minimum(errors(residual, state0, horizon + tail), 2 * CRASH_DISTANCE)
-        if objective == "rmse":
-            over = jax.nn.relu(d - 0.8 * CRASH_DISTANCE)
-            return jnp.mean(d[first_row - 1:] ** 2) + 10.0 * jnp.mean(over ** 2)
-        return 0.05 * jnp.mean(d ** 2) + jax.nn.logsumexp(20.0 * d) / 20.0  # a soft peak
+        soft_peak = 0.05 * jnp.mean(d ** 2) + jax.nn.logsumexp(20.0 * d) / 20.0
+        over = jax.nn.relu(d - 0.8 * CRASH_DISTANCE)
+        window = jnp.mean(d[first_row - 1:] ** 2) + 10.0 * jnp.mean(over ** 2)
+        return jnp.where(rmse_phase, window, soft_peak)
 
     @jax.jit
-    def update(residual, opt_state, state0):
-        updates, opt_state = optimiser.update(jax.grad(loss)(residual, state0), opt_state)
+    def update(residual, opt_state, state0, rmse_phase):
+        updates, opt_state = optimiser.update(jax.grad(loss)(residual, state0, rmse_phase), opt_state)
         return optax.apply_updates(residual, updates), opt_state
 
     @jax.jit
@@ -145,12 +146,13 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         d = errors(residual, state0, horizon + tail)
         return d.max(), jnp.sqrt(jnp.mean(d[first_row - 1:] ** 2))
 
-    def rank(peak_and_rmse) -> float:
-        """What the search keeps the smallest of."""
+    def rank(peak_and_rmse) -> tuple[int, float]:
+        """What the search keeps the smallest of: the peak ("peak"); the rmse of flights within the
+        crash distance, then the peak of those that are not ("rmse")."""
         peak, rmse = (float(x) for x in peak_and_rmse)
-        if objective == "peak":
-            return peak
-        return rmse if peak <= CRASH_DISTANCE else float("inf")
+        if objective == "peak" or peak > CRASH_DISTANCE:
+            return int(objective == "rmse"), peak
+        return 0, rmse
 
     whole = jax.jit(lambda residual, state0: errors(residual, state0, steps))
 
@@ -162,12 +164,16 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         alone_scores = score(residual, state0)
         alone = float(alone_scores[0])
         best_rank, best_residual, opt_state = rank(alone_scores), residual, optimiser.init(residual)
+        # "rmse" from a crashing flight: the soft peak first, until a flight within the crash distance is found.
+        rmse_phase = objective == "rmse" and best_rank[0] == 0
         for i in range(1, iterations + 1):
-            residual, opt_state = update(residual, opt_state, state0)
+            residual, opt_state = update(residual, opt_state, state0, jnp.asarray(rmse_phase))
             if i % 25 == 0 or i == iterations:
                 found = rank(score(residual, state0))
                 if found < best_rank:  # the search is not monotone: keep the best iterate, not the last
                     best_rank, best_residual = found, residual
+                if objective == "rmse" and not rmse_phase and best_rank[0] == 0:
+                    rmse_phase, residual, opt_state = True, best_residual, optimiser.init(best_residual)
         best = float(score(best_residual, state0)[0])
         flight = np.asarray(whole(best_residual, state0))
         window = flight[first_row - 1:]
