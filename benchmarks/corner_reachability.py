@@ -13,7 +13,8 @@ where that design has no hover under w_max, a three-rotor design at the corner's
 opposite ratio with its gain schedule at 0.8 and 1.2 of the equilibrium spin), flies it on
 --seeds seeds, and then searches, for the seeds named by --only, a correction of its first
 --horizon steps that minimises the rmse over t >= 5 s (`recoverability.make_search`,
-objective "rmse": Adam through the differentiable simulator, the whole flight of 40 s
+objective "rmse": Adam through the differentiable simulator, on a soft peak of the goal
+error until a flight within 3 m is found if the oracle crashes; the whole flight of 40 s
 scored as the evaluation scores it).
 
 Any flight the search finds is a flight of the same simulator from the same start, so its
@@ -109,7 +110,8 @@ def main(argv: list[str] | None = None) -> None:
             f"on the true vehicle, flown alone on {args.seeds} seeds of 40 s (crashes, worst rmse of the others). "
             f"Searched: a correction of its first {args.horizon} steps ({args.tail} more steps of the oracle alone in "
             f"the search), {args.iterations} Adam steps (lr {args.lr}) on the mean squared goal error over t >= 5 s "
-            "through the simulator; the best found within 3 m flown for 40 s and scored as the evaluation scores it. "
+            "through the simulator (from a crashing flight, on a soft peak of the goal error first, until a flight "
+            "within 3 m is found); the best found within 3 m flown for 40 s and scored as the evaluation scores it. "
             "Each rmse found bounds the best flight from above; the search is local, so it proves no lower bound.\n\n"
             "| corner | three-rotor margin PWM | oracle design | oracle alone: crashes | worst rmse (m) | seed | "
             "searched flight: peak (m) | goal error at 5 s (m) | rmse (m) |\n"

@@ -275,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on "
         + ("a soft peak of the goal error" if args.objective == "peak" else
            "the mean squared goal error over t >= 5 s of the steps searched (kept: the smallest such rmse within "
-           "3 m)")
+           "3 m; from a crashing flight, a soft peak of the goal error first, until a flight within 3 m is found)")
         + " through the simulator. The best correction is then flown for 40 s (the controller alone "
         "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
         "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
