@@ -22,10 +22,11 @@ rmse is an upper bound on the best one; the search is local, so it is no proof t
 better flight does not exist. Measured (RESULTS.md, seed 0, 1000 Adam steps): at the 8 k_yaw
 x2 corners (PWM 0.993-0.998 on the busiest rotor) the oracle alone crashes every flight and
 the search finds a flight within 3 m at one corner only, with rmse 0.920 m, nine times the
-criterion (`recoverability.py` found 0.94-0.96 m for two seeds of another). At mass x1.2,
-inertia x1.2, kT x0.8, kQ x1.2, tau x0.7, k_yaw x0.5 (`recoverability.py --objective rmse`,
-3000 Adam steps) it reaches 0.104 m on seed 0 (1000 steps on a 500-step correction: 0.125 m),
-so whether 0.1 m can be reached there is open. Writes its table into RESULTS.md.
+criterion (`recoverability.py` found 0.94-0.96 m for two seeds of another). At the 8 k_yaw
+x0.5 corners (PWM 0.971-0.979) it finds 0.099 m at mass x1.2, inertia x0.8, kT x0.8, kQ x1.2,
+tau x0.7, 0.107 m at its inertia x1.2 twin (0.104 m with 3000 steps, `recoverability.py
+--objective rmse`), 0.205-0.379 m at four more and no flight within 3 m at the two with kQ x0.8
+and tau x1.3. Writes its table into RESULTS.md.
 """
 
 from __future__ import annotations
