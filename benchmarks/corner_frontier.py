@@ -21,9 +21,9 @@ one's two-rotor hover PWM and three-rotor margin next to the policy's crashes an
 rmse, the tightest margin first. With --oracle it adds, for the corners that have no
 two-rotor hover, the relaxed-hover baseline designed on that true vehicle (an oracle no
 policy is: `ORACLE_CONFIG`, the design `benchmarks/recoverability.py` flies at such a
-corner; where its opposite ratio has no hover under w_max, the same design at the corner's
-own best ratio, the one of its three-rotor margin) on the same seeds, or why it has no
-design there. Writes both tables into RESULTS.md.
+corner; where its opposite ratio has no hover under w_max, a three-rotor design at the
+corner's own best ratio, the one of its three-rotor margin: `oracle_design`) on the same
+seeds, or why it has no design there. Writes both tables into RESULTS.md.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import crashes_and_worst, machine_description, write_section  # noqa: E402
 from recoverability import parse_vehicle  # noqa: E402
 
-from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm  # noqa: E402
+from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm, solve_equilibrium  # noqa: E402
 from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
 from quadjax.params import make_params  # noqa: E402
@@ -69,22 +69,34 @@ def margins(case: Case) -> tuple[float, float]:
             relaxed_hover_pwm(vehicle, case.failed_rotor)[0])
 
 
-def oracle_cells(case: Case, seeds: int) -> str:
-    """The baseline designed on the case's true vehicle (`ORACLE_CONFIG`; at the vehicle's best
-    opposite ratio where that one has no hover under w_max), flown on it."""
+def oracle_design(case: Case) -> tuple[str, BaselineController]:
+    """(description, the baseline designed on the case's true vehicle): `ORACLE_CONFIG`, or
+    where that has no hover under w_max a three-rotor design at the vehicle's best opposite
+    ratio (the one of its three-rotor margin) with the gain schedule at 0.8 and 1.2 of its
+    equilibrium spin. Raises RuntimeError or ValueError if neither can be designed."""
     vehicle = case.vehicle(make_params("paper"))
-    config = dict(ORACLE_CONFIG)
     try:
-        oracle = BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **config))
+        return "spin-up design (ORACLE_CONFIG)", BaselineController(
+            vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **ORACLE_CONFIG))
     except (RuntimeError, ValueError):
-        config["opposite_ratio"] = relaxed_hover_pwm(vehicle, case.failed_rotor)[1]
-        try:
-            oracle = BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **config))
-        except (RuntimeError, ValueError) as e:
-            return f"no design at ratio {config['opposite_ratio']:g} ({str(e).split(';')[0]}) | -"
+        pass
+    ratio = relaxed_hover_pwm(vehicle, case.failed_rotor)[1]
+    spin = float(np.linalg.norm(solve_equilibrium(vehicle, case.failed_rotor, ratio).body_rates))
+    schedule = (round(0.8 * spin, 1), round(1.2 * spin, 1))
+    return (f"three rotors, ratio {ratio:g}, schedule {list(schedule)} rad/s",
+            BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, opposite_ratio=ratio,
+                                                       schedule=schedule)))
+
+
+def oracle_cells(case: Case, seeds: int) -> str:
+    """`oracle_design` flown on the case's true vehicle: crashes and worst rmse cells (with
+    the design where it is not `ORACLE_CONFIG`), or why there is no design."""
+    try:
+        text, oracle = oracle_design(case)
+    except (RuntimeError, ValueError) as e:
+        return f"no design ({str(e).split(';')[0]}) | -"
     flown = crashes_and_worst(run_cases(oracle, [case], seeds=seeds, record=0).metrics[0], seeds)
-    ratio = config["opposite_ratio"]
-    return flown if ratio == ORACLE_CONFIG["opposite_ratio"] else f"ratio {ratio:g}: {flown}"
+    return flown if text.startswith("spin-up") else f"{text}: {flown}"
 
 
 def corner_table(policy: Policy, seeds: int, oracle: bool = False) -> str:

@@ -8,7 +8,7 @@ the robust box. No controller in the scenario report flies the 16 corners with m
 kT x0.8 (the only ones with no two-rotor hover, `benchmarks/corner_frontier.py`). This asks
 how close any flight of the simulator gets there, with everything a policy does not have:
 for each of those corners (those with the --k-yaw given), it designs the relaxed-hover
-baseline on the true vehicle (`corner_frontier.ORACLE_CONFIG`, spinning up on two rotors;
+baseline on the true vehicle (`corner_frontier.oracle_design`: `ORACLE_CONFIG`, spinning up on two rotors;
 where that design has no hover under w_max, a three-rotor design at the corner's best
 opposite ratio with its gain schedule at 0.8 and 1.2 of the equilibrium spin), flies it on
 --seeds seeds, and then searches, for the seeds named by --only, a correction of its first
@@ -36,16 +36,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import crashes_and_worst, machine_description, write_section  # noqa: E402
-from corner_frontier import ORACLE_CONFIG, margins  # noqa: E402
-from recoverability import make_search  # noqa: E402
+from corner_frontier import margins, oracle_design  # noqa: E402
+from recoverability import CRASH_DISTANCE, make_search  # noqa: E402
 
-from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm, solve_equilibrium  # noqa: E402
 from quadjax.evaluation import Case, run_cases  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
 from quadjax.scenarios import SCENARIOS  # noqa: E402
 
 
@@ -54,24 +50,6 @@ def heavy_weak_corners(k_yaw: float | None) -> list[Case]:
     k_yaw x`k_yaw` only if given."""
     return [c for c in SCENARIOS["corners"] if c.mass_scale == 1.2 and c.k_thrust_scale == 0.8
             and (k_yaw is None or c.k_yaw_scale == k_yaw)]
-
-
-def oracle_design(case: Case) -> tuple[str, BaselineController]:
-    """(description, the baseline designed on the case's true vehicle): `ORACLE_CONFIG`, or
-    where it has no hover under w_max a three-rotor design at the best opposite ratio with
-    the schedule at 0.8 and 1.2 of its equilibrium spin."""
-    vehicle = case.vehicle(make_params("paper"))
-    try:
-        return "spin-up design (ORACLE_CONFIG)", BaselineController(
-            vehicle, BaselineConfig(failed_rotor=case.failed_rotor, **ORACLE_CONFIG))
-    except (RuntimeError, ValueError):
-        pass
-    ratio = relaxed_hover_pwm(vehicle, case.failed_rotor)[1]
-    spin = float(np.linalg.norm(solve_equilibrium(vehicle, case.failed_rotor, ratio).body_rates))
-    schedule = (round(0.8 * spin, 1), round(1.2 * spin, 1))
-    return (f"three rotors, ratio {ratio:g}, schedule {list(schedule)} rad/s",
-            BaselineController(vehicle, BaselineConfig(failed_rotor=case.failed_rotor, opposite_ratio=ratio,
-                                                       schedule=schedule)))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -98,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
                              iterations=args.iterations, lr=args.lr, objective="rmse")
         for seed in args.only:
             r = search(seed)
-            found = r["flight_peak"] <= 3.0
+            found = r["flight_peak"] <= CRASH_DISTANCE
             rows.append(f"| {case.label.removeprefix('hover_rotor1_')} | {three:.3f} | {text} | {alone} | {seed} | "
                         f"{r['flight_peak']:.2f} | {r['flight_at'][5.0]:.3f} | "
                         + (f"{r['flight_rmse']:.3f} |" if found else "none within 3 m |"))

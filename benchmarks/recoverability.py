@@ -8,9 +8,9 @@
     python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
         --max-tilt 6 --rotor 1 --start spec \\
         --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only
-    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \
-        --max-tilt 6 --rotor 1 --start spec \
-        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 \
+    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
+        --max-tilt 6 --rotor 1 --start spec \\
+        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 \\
         --horizon 700 --tail 800 --iterations 3000 --lr 0.01 --objective rmse
 
 Flies the case (hover, the given rotor failed, the given start distribution, the vehicle
