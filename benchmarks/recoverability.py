@@ -39,6 +39,12 @@ corrections of its first 4 s that keep it within 3 m. The fourth flies the basel
 `--objective rmse` searches for the smallest rmse over t >= 5 s instead (the fifth: how
 close to the corners criterion's 0.1 m a flight of that vehicle gets, 0.104 m for seed 0;
 `benchmarks/corner_reachability.py` asks it at every heavy, weak corner).
+`--method cem` samples corrections instead of following the gradient (the cross-entropy
+method), a search that the gradient's local optima do not trap:
+
+    python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset --only 88 \
+        --method cem --horizon 300 --tail 300 --iterations 300
+
 Writes its table into RESULTS.md.
 """
 
@@ -89,7 +95,8 @@ def parse_vehicle(text: str) -> dict[str, float]:
 
 
 def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
-                lr: float, objective: str = "peak") -> Callable[[int], dict[str, Any]]:
+                lr: float, objective: str = "peak", method: str = "adam", population: int = 1024,
+                knot_steps: int = 10) -> Callable[[int], dict[str, Any]]:
     """seed index -> peak goal error of the controller alone and with the best residual found,
     that residual ((horizon, 4) actions), and the whole 40 s flight with it scored as the
     evaluation scores it.
@@ -98,6 +105,9 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     steps searched, with a penalty on goal errors above 0.8 of the crash distance, and keeps
     the best iterate by that rmse among those within the crash distance. From a flight that
     crashes, "rmse" first searches as "peak" does until one within the crash distance is found.
+    `method` "adam" follows the gradient through the simulator (local); "cem" samples instead
+    (`cem_search`: a residual held over `knot_steps` steps at a time, `population` flights per
+    iteration), which the gradient's local optima do not trap.
     One compiled program serves every seed (the start state is its argument)."""
     base = make_params("paper")
     steps = int(round(DURATION_S / float(base.dt)))
@@ -114,6 +124,8 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     first_row = int(round(HOLD_TIME / float(base.dt)))  # the rmse window starts at this row (row 0: t = 0)
     if objective not in ("peak", "rmse"):
         raise ValueError(f"objective must be 'peak' or 'rmse', got {objective!r}")
+    if method not in ("adam", "cem"):
+        raise ValueError(f"method must be 'adam' or 'cem', got {method!r}")
     if objective == "rmse" and horizon + tail < first_row + 100:
         raise SystemExit(f"--objective rmse: --horizon + --tail must reach past the rmse window's start "
                          f"(t = {HOLD_TIME:g} s) by at least 100 steps, got {horizon + tail}")
@@ -156,6 +168,19 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
 
     whole = jax.jit(lambda residual, state0: errors(residual, state0, steps))
 
+    @jax.jit
+    def costs(knots, state0):
+        """The ranking of `rank` as one number per sampled residual (lower is better):
+        the rmse of flights within the crash distance ("rmse"), else the crash distance plus the peak."""
+        def cost(k):
+            peak, rmse = score(jnp.repeat(k, knot_steps, axis=0)[:horizon], state0)
+            return peak if objective == "peak" else jnp.where(peak <= CRASH_DISTANCE, rmse, CRASH_DISTANCE + peak)
+        return jax.vmap(cost)(knots)
+
+    def sampled(state0) -> jax.Array:
+        knots = cem_search(lambda k: costs(k, state0), (-(-horizon // knot_steps), 4), iterations, population)
+        return jnp.repeat(knots, knot_steps, axis=0)[:horizon]
+
     def search(seed_index: int) -> dict[str, Any]:
         state0 = env.reset_to(keys[seed_index], params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
                               trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
@@ -166,6 +191,8 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         best_rank, best_residual, opt_state = rank(alone_scores), residual, optimiser.init(residual)
         # "rmse" from a crashing flight: the soft peak first, until a flight within the crash distance is found.
         rmse_phase = objective == "rmse" and best_rank[0] == 0
+        if method == "cem":  # its first sample is the zero residual, so it is never worse than alone
+            return scored(seed_index, alone, sampled(state0), state0)
         for i in range(1, iterations + 1):
             residual, opt_state = update(residual, opt_state, state0, jnp.asarray(rmse_phase))
             if i % 25 == 0 or i == iterations:
@@ -174,6 +201,10 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
                     best_rank, best_residual = found, residual
                 if objective == "rmse" and not rmse_phase and best_rank[0] == 0:
                     rmse_phase, residual, opt_state = True, best_residual, optimiser.init(best_residual)
+        return scored(seed_index, alone, best_residual, state0)
+
+    def scored(seed_index: int, alone: float, best_residual: jax.Array, state0) -> dict[str, Any]:
+        """The search's result for one seed, its best correction flown for the whole 40 s."""
         best = float(score(best_residual, state0)[0])
         flight = np.asarray(whole(best_residual, state0))
         window = flight[first_row - 1:]
@@ -182,6 +213,30 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
                                                                   for t in (HOLD_TIME, 10.0, 20.0)},
                 "flight_rmse": float(np.sqrt(np.mean(window ** 2))) if flight.max() <= CRASH_DISTANCE else float("inf")}
     return search
+
+
+def cem_search(costs: Callable[[jax.Array], jax.Array], shape: tuple[int, ...], iterations: int,
+               population: int, elite: int = 24, seed: int = 0) -> jax.Array:
+    """The cross-entropy method: each iteration samples `population` candidates from a Gaussian
+    (the first is its mean; the first mean is 0) and refits the Gaussian to the `elite` lowest
+    costs, smoothed with the previous fit. `costs` maps (population, *shape) candidates to
+    (population,) costs. Returns the lowest-cost candidate seen."""
+    if population <= elite:
+        raise ValueError(f"population must exceed the {elite} elites, got {population}")
+    rng = np.random.default_rng(seed)
+    mean, std = np.zeros(shape), np.ones(shape)
+    best_cost, best = np.inf, np.zeros(shape)
+    for _ in range(iterations):
+        x = np.clip(mean + std * rng.standard_normal((population, *shape)), -2.0, 2.0)
+        x[0] = mean
+        f = np.asarray(costs(jnp.asarray(x, jnp.float32)))
+        order = np.argsort(f)
+        if f[order[0]] < best_cost:
+            best_cost, best = float(f[order[0]]), x[order[0]]
+        elites = x[order[:elite]]
+        mean = 0.7 * elites.mean(0) + 0.3 * mean
+        std = 0.7 * elites.std(0) + 0.3 * std + 0.02  # the floor keeps it sampling
+    return jnp.asarray(best, jnp.float32)
 
 
 def build_controller(args: argparse.Namespace, case: Case) -> tuple[str, Controller, Controller]:
@@ -234,6 +289,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--objective", default="peak", choices=("peak", "rmse"),
                         help="search for a flight within the crash distance (peak) or for the smallest rmse "
                              "over t >= 5 s (rmse; --horizon + --tail must reach past 5 s)")
+    parser.add_argument("--method", default="adam", choices=("adam", "cem"),
+                        help="search by the gradient through the simulator (adam, local) or by sampling (cem: "
+                             "--population flights per iteration, the residual held over --knot-steps steps)")
+    parser.add_argument("--population", type=int, default=1024, help="--method cem: flights per iteration")
+    parser.add_argument("--knot-steps", type=int, default=10, help="--method cem: steps each sampled value is held")
     parser.add_argument("--no-record", action="store_true", help="print only; leave RESULTS.md alone")
     args = parser.parse_args(argv)
     if not args.baseline and (args.schedule or args.opposite_ratio or args.two_rotor_below or args.max_tilt):
@@ -253,7 +313,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{who_text}, {case.label}: {len(crashed)} of {args.seeds} seeds crash{listed}{others}; "
           f"searching {targets}")
     search = make_search(traceable, case, args.seeds, horizon=args.horizon, tail=args.tail,
-                         iterations=args.iterations, lr=args.lr, objective=args.objective)
+                         iterations=args.iterations, lr=args.lr, objective=args.objective, method=args.method,
+                         population=args.population, knot_steps=args.knot_steps)
     rows = []
     for i in targets:
         r = search(i)
@@ -272,11 +333,16 @@ def main(argv: list[str] | None = None) -> None:
                       f"{r['flight_rmse']:.3f} |" for r in rows)
     searched = (
         f" For each seed searched, a residual on the controller's action over the first {args.horizon} steps, then "
-        f"{args.tail} steps of the controller alone; {args.iterations} Adam steps (lr {args.lr}) on "
-        + ("a soft peak of the goal error" if args.objective == "peak" else
-           "the mean squared goal error over t >= 5 s of the steps searched (kept: the smallest such rmse within "
-           "3 m; from a crashing flight, a soft peak of the goal error first, until a flight within 3 m is found)")
-        + " through the simulator. The best correction is then flown for 40 s (the controller alone "
+        f"{args.tail} steps of the controller alone; "
+        + (f"{args.iterations} Adam steps (lr {args.lr}) on "
+           + ("a soft peak of the goal error" if args.objective == "peak" else
+              "the mean squared goal error over t >= 5 s of the steps searched (kept: the smallest such rmse within "
+              "3 m; from a crashing flight, a soft peak of the goal error first, until a flight within 3 m is found)")
+           + " through the simulator" if args.method == "adam" else
+           f"{args.iterations} iterations of the cross-entropy method, {args.population} sampled flights each, the "
+           f"residual held over {args.knot_steps} steps at a time, kept: the smallest "
+           + ("peak goal error" if args.objective == "peak" else "rmse over t >= 5 s within 3 m, else peak"))
+        + ". The best correction is then flown for 40 s (the controller alone "
         "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
         "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
         "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
@@ -289,7 +355,7 @@ def main(argv: list[str] | None = None) -> None:
     print(body)
     if not args.no_record:
         name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
-        suffix = "_rmse" if args.objective == "rmse" else ""
+        suffix = "_rmse" * (args.objective == "rmse") + "_cem" * (args.method == "cem")
         write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}{suffix}", body)
 
 

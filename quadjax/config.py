@@ -79,6 +79,12 @@ class TrainConfig:
     """With `param_corner_fraction`: a corner vehicle's factors lie uniformly within this share of
     their range from their end (`randomize_params`' corner_spread; 0: exactly at the corner; at most
     0.5, where the bands of the two ends meet)."""
+    param_focus: tuple[str, ...] = ()
+    """With `randomize_params`: vehicles to draw on purpose, as the scenario report labels them
+    (`randomization.parse_vehicle_label`, e.g. "mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5"),
+    each as likely, for a share `param_focus_fraction` of the vehicles: the corners a policy still fails."""
+    param_focus_fraction: float = 0.0
+    """With `param_focus`: the share of vehicles drawn from it instead (`randomize_params`' focus_fraction)."""
     reward_distance_scale: float = 0.2
     """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
@@ -216,9 +222,14 @@ class TrainConfig:
         """The vehicle randomiser of this task (`QuadrotorEnv(randomize_params=...)`), or None."""
         if not self.randomize_params:
             return None
+        focus = None
+        if self.param_focus:
+            rows = [randomization.parse_vehicle_label(label) for label in self.param_focus]
+            focus = tuple(tuple(row[name] for name in randomization.PARAM_SCALE_RANGES) for row in rows)
         return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction,
                                  corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.param_corner_high)),
-                                 corner_spread=self.param_corner_spread)
+                                 corner_spread=self.param_corner_spread, focus=focus,
+                                 focus_fraction=self.param_focus_fraction)
 
     def env_config(self, episode_length: int | None = None) -> EnvConfig:
         """The training task as an EnvConfig."""
@@ -293,6 +304,18 @@ class TrainConfig:
              "must be in [0, 0.5] (above, the bands at the two ends of a range overlap)")
         need(self.param_corner_fraction > 0.0 or self.param_corner_spread == 0.0, "param_corner_spread",
              "has no effect with param_corner_fraction = 0")
+        need(0.0 <= self.param_focus_fraction <= 1.0, "param_focus_fraction", "must be in [0, 1]")
+        need(self.randomize_params or self.param_focus_fraction == 0.0, "param_focus_fraction",
+             "needs randomize_params = true")
+        need(self.param_focus_fraction == 0.0 or bool(self.param_focus), "param_focus_fraction",
+             "draws from param_focus, which is empty")
+        need(self.param_focus_fraction > 0.0 or not self.param_focus, "param_focus",
+             "has no effect with param_focus_fraction = 0")
+        for label in self.param_focus:
+            try:
+                randomization.parse_vehicle_label(label)
+            except ValueError as err:
+                need(False, "param_focus", f"has a label it cannot read ({err})")
         need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
              "must be finite and >= 0")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")

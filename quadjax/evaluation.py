@@ -30,7 +30,7 @@ import numpy as np
 
 from quadjax.env import EnvConfig, QuadrotorEnv
 from quadjax.params import QuadParams, make_params
-from quadjax.randomization import SPEC_START, UPSET_START, scale_params
+from quadjax.randomization import PARAM_TAGS, SPEC_START, UPSET_START, scale_params
 from quadjax.rollout import Rollout, rollout
 from quadjax.trajectories import HOLD_TIME, LAND_DEPTH, LAND_RATE, MANEUVERS
 
@@ -164,9 +164,7 @@ def hover_check(policy: NumpyPolicy, seeds: int = 100, threshold: float = HOVER_
 # -- Many cases at once ------------------------------------------------------------------
 
 
-_SCALES = (("mass_scale", "mass", "mass"), ("inertia_scale", "inertia", "inertia"),
-           ("k_thrust_scale", "k_thrust", "kT"), ("k_torque_scale", "k_torque", "kQ"),
-           ("motor_tau_scale", "motor_tau", "tau"), ("k_yaw_scale", "k_yaw", "kyaw"))
+_SCALES = tuple((f"{field}_scale", field, tag) for field, tag in PARAM_TAGS.items())
 """(Case field, QuadParams field, label tag) of each parameter scale."""
 STARTS = {"spec": SPEC_START, "upset": UPSET_START}
 """Start distributions a Case can name: SPEC section 5 seeds, or a failure mid-flight."""

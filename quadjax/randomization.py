@@ -18,8 +18,8 @@ from flax import struct
 
 from quadjax.params import QuadParams
 
-__all__ = ["PARAM_SCALE_RANGES", "randomize_params", "scale_params", "param_corners", "StartDistribution",
-           "SPEC_START", "UPSET_START"]
+__all__ = ["PARAM_SCALE_RANGES", "PARAM_TAGS", "randomize_params", "scale_params", "param_corners",
+           "parse_vehicle_label", "StartDistribution", "SPEC_START", "UPSET_START"]
 
 PARAM_SCALE_RANGES: dict[str, tuple[float, float]] = {
     "mass": (0.8, 1.2),
@@ -30,6 +30,38 @@ PARAM_SCALE_RANGES: dict[str, tuple[float, float]] = {
     "k_yaw": (0.5, 2.0),
 }
 """Scale-factor range of each randomised field (true value = nominal x factor)."""
+PARAM_TAGS: dict[str, str] = {"mass": "mass", "inertia": "inertia", "k_thrust": "kT", "k_torque": "kQ",
+                              "motor_tau": "tau", "k_yaw": "kyaw"}
+"""The short name of each randomised field in vehicle labels (`mass0.8_kT1.2`, the evaluation's case labels)."""
+
+
+def parse_vehicle_label(label: str) -> dict[str, float]:
+    """Scale factors of a vehicle label, as the scenario report names its cases:
+    "mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5" -> {"mass": 0.8, ...}; a factor the
+    label leaves out is 1 (nominal), and a case's other parts (`hover_rotor1_`) are skipped.
+    Each factor must lie in its `PARAM_SCALE_RANGES` range."""
+    by_tag = {tag: name for name, tag in PARAM_TAGS.items()}
+    scales = dict.fromkeys(PARAM_SCALE_RANGES, 1.0)
+    named = False
+    for part in label.split("_"):
+        tag = part.rstrip("0123456789.")
+        if tag not in by_tag or tag == part:
+            continue
+        name = by_tag[tag]
+        try:
+            value = float(part[len(tag):])
+        except ValueError:
+            raise ValueError(f"vehicle label {label!r}: {part!r} is not {tag} and a number") from None
+        lo, hi = PARAM_SCALE_RANGES[name]
+        if not lo - 1e-9 <= value <= hi + 1e-9:
+            raise ValueError(f"vehicle label {label!r}: {tag} {value:g} is outside the randomisation range "
+                             f"[{lo:g}, {hi:g}]")
+        scales[name], named = value, True
+    if not named:
+        raise ValueError(f"vehicle label {label!r} names no factor; expected parts like "
+                         + "_".join(f"{tag}{hi:g}" for tag, (_, hi) in zip(PARAM_TAGS.values(),
+                                                                          PARAM_SCALE_RANGES.values(), strict=True)))
+    return scales
 
 
 def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> QuadParams:
@@ -47,7 +79,8 @@ def scale_params(params: QuadParams, scales: dict[str, jax.Array | float]) -> Qu
 
 def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float | jax.Array = 0.0,
                      corner_high: dict[str, float] | None = None,
-                     corner_spread: float | jax.Array = 0.0) -> QuadParams:
+                     corner_spread: float | jax.Array = 0.0, focus: jax.typing.ArrayLike | None = None,
+                     focus_fraction: float | jax.Array = 0.0) -> QuadParams:
     """One randomised vehicle (the robust preset's domain randomisation).
 
     Every factor is drawn independently and uniformly:
@@ -62,6 +95,10 @@ def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float 
     [1.1, 1.2] at the high end; up to 0.5, where the two ends' bands meet) instead of exactly
     at it: vehicles on the way to a corner a policy still crashes at, whose flights it can
     learn from.
+    With probability `focus_fraction` the vehicle is instead one of the rows of `focus`
+    ((K, 6) scale factors in `PARAM_SCALE_RANGES` order), each as likely: to train on named
+    vehicles (`parse_vehicle_label`) as often as one likes, such as the corners a policy still
+    fails, without drawing their neighbours too.
     Everything else (geometry, w_max, drag, dt) stays nominal. The hover PWM and
     speeds of the reset follow the drawn vehicle, as its own trim would."""
     high = {name: 0.5 for name in PARAM_SCALE_RANGES}
@@ -82,6 +119,12 @@ def randomize_params(key: jax.Array, params: QuadParams, corner_fraction: float 
         inward = corner_spread * (hi - lo) * jax.random.uniform(k_spread)  # 0 at the corner itself
         end = jnp.where(jax.random.bernoulli(k_end, high[name]), hi - inward, lo + inward)
         scales[name] = jnp.where(at_corner, end, uniform)
+    if focus is not None:
+        focus_key, row_key = jax.random.split(jax.random.fold_in(key, 3))
+        focus = jnp.asarray(focus, jnp.float32)
+        row = focus[jax.random.randint(row_key, (), 0, focus.shape[0])]
+        at_focus = jax.random.uniform(focus_key) < focus_fraction
+        scales = {name: jnp.where(at_focus, row[j], scales[name]) for j, name in enumerate(PARAM_SCALE_RANGES)}
     return scale_params(params, scales)
 
 

@@ -13,7 +13,7 @@ from quadjax.env import EnvConfig, QuadrotorEnv
 from quadjax.evaluation import Case, numpy_controller, run_cases
 from quadjax.inference import Policy
 from quadjax.params import make_params
-from quadjax.randomization import PARAM_SCALE_RANGES, UPSET_START, param_corners, randomize_params
+from quadjax.randomization import PARAM_SCALE_RANGES, UPSET_START, param_corners, parse_vehicle_label, randomize_params
 from quadjax.scenarios import SCENARIOS, main, robust_targets, scenario_cases
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,6 +137,50 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
         config.replace(param_corner_spread=0.6).validate()
     with pytest.raises(ValueError, match="param_corner_spread.*no effect"):
         load_preset("robust").replace(param_corner_spread=0.2).validate()
+
+
+def test_vehicle_labels_read_back_as_the_scales_of_their_cases():
+    for corner in param_corners()[::9]:
+        case = Case("hover", failed_rotor=1, **{f"{name}_scale": value for name, value in corner.items()})
+        assert parse_vehicle_label(case.label) == corner  # the report's label, "hover_rotor1_" and all
+    assert parse_vehicle_label("kT0.8_tau1.3") == {**dict.fromkeys(PARAM_SCALE_RANGES, 1.0), "k_thrust": 0.8,
+                                                   "motor_tau": 1.3}
+    with pytest.raises(ValueError, match="'hover_rotor1' names no factor"):
+        parse_vehicle_label("hover_rotor1")
+    with pytest.raises(ValueError, match="kT 0.5 is outside the randomisation range \\[0.8, 1.2\\]"):
+        parse_vehicle_label("mass1.2_kT0.5")
+    with pytest.raises(ValueError, match="'kQ1.2.1' is not kQ and a number"):
+        parse_vehicle_label("kQ1.2.1")
+
+
+def test_param_focus_draws_the_named_vehicles_for_its_share():
+    nominal = make_params("paper")
+    light = "mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5"
+    heavy = "mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5"
+    config = load_preset("robust").replace(param_corner_fraction=0.3, param_focus=(light, heavy),
+                                           param_focus_fraction=0.4)
+    config.validate()
+    keys = jax.random.split(jax.random.PRNGKey(4), 2000)
+    s = _scales(jax.vmap(config.params_randomizer(), in_axes=(0, None))(keys, nominal), nominal)
+    s["inertia"] = s["inertia"][:, 0]
+    rows = np.stack([s[name] for name in PARAM_SCALE_RANGES], -1)
+    named = [np.all(np.isclose(rows, [parse_vehicle_label(lab)[n] for n in PARAM_SCALE_RANGES]), -1)
+             for lab in (light, heavy)]
+    assert 0.17 < named[0].mean() < 0.23 and 0.17 < named[1].mean() < 0.23  # 0.4 of them, half each
+    # The others are drawn as without the focus (the same keys give the same vehicles).
+    plain = _scales(jax.vmap(load_preset("robust").replace(param_corner_fraction=0.3).params_randomizer(),
+                             in_axes=(0, None))(keys, nominal), nominal)
+    others = ~(named[0] | named[1])
+    np.testing.assert_array_equal(plain["mass"][others], s["mass"][others])
+    assert 0.55 < others.mean() < 0.65
+    for bad, match in ((dict(param_focus_fraction=1.5), "param_focus_fraction must be in \\[0, 1\\]"),
+                       (dict(param_focus=()), "param_focus_fraction draws from param_focus, which is empty"),
+                       (dict(param_focus_fraction=0.0), "param_focus has no effect"),
+                       (dict(param_focus=(light, "mass2")), "param_focus has a label it cannot read.*mass 2")):
+        with pytest.raises(ValueError, match=match):
+            config.replace(**bad).validate()
+    with pytest.raises(ValueError, match="param_focus_fraction needs randomize_params"):
+        load_preset("paper_hover").replace(param_focus=(light,), param_focus_fraction=0.5).validate()
 
 
 def test_param_corners_are_the_64_distinct_corners():
