@@ -14,7 +14,7 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-14 (and 15, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
+# Stages 2-14 (and 15-20, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
 # (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
 # passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
 # their term weighted 0.05; 0: continuing flights only).
@@ -40,4 +40,56 @@ python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --ou
     refine_envs=128 refine_eval_every=10 refine_huber=0.05 param_corner_fraction=0.3 \
     param_corner_high=0.2,0.8,0.5,0.5,0.5,0.2 refine_clip_gradient=0.1 $common
 start="$out/stage15/refine_last_policy.npz"
+# Stages 16-20: focus stages. A share of the vehicles (param_focus_fraction) is drawn from a list of
+# named vehicles (param_focus: the scenario report's labels; "mass1" is the nominal vehicle): the corners
+# the stage before flew worst, their twins, and from stage 20 on the nominal vehicle, which keeps the
+# nominal hover within 20% of paper_hover.npz. Stage 16 ran before param_focus existed, with the same
+# distribution drawn by a script of its own (other random numbers); the others ran as written here.
+focus_stage() {  # focus_stage STAGE FRACTION LIST
+    python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --out "$out/stage$1" \
+        --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr=5e-5 \
+        refine_envs=128 refine_eval_every=10 refine_huber=0.05 refine_clip_gradient=0.1 param_corner_fraction=0.3 \
+        param_focus_fraction="$2" param_focus="$3" $common
+    start="$out/stage$1/refine_last_policy.npz"
+}
+focus_stage 16 0.4 "mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw2,mass0.8_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw2"
+focus_stage 17 0.4 "mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw0.5"
+focus_stage 18 0.5 "mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw0.5"
+focus_stage 19 0.5 "mass0.8_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw2,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ0.8_tau1.3_kyaw2,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw2,mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5"
+focus_stage 20 0.6 "mass0.8_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw2,mass0.8_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw2,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ0.8_tau1.3_kyaw2,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw0.5,\
+    mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw2,mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5,\
+    mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,\
+    mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5,mass1,\
+    mass1,mass1,mass1,mass1,mass1,mass1,mass1"
 echo "robust policy: $start"
