@@ -42,7 +42,7 @@ close to the corners criterion's 0.1 m a flight of that vehicle gets, 0.104 m fo
 `--method cem` samples corrections instead of following the gradient (the cross-entropy
 method), a search that the gradient's local optima do not trap:
 
-    python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset --only 88 \
+    python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset --only 88 \\
         --method cem --horizon 300 --tail 300 --iterations 300
 
 Writes its table into RESULTS.md.
@@ -188,11 +188,11 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         residual = jnp.zeros((horizon, 4), jnp.float32)
         alone_scores = score(residual, state0)
         alone = float(alone_scores[0])
+        if method == "cem":  # its first sample is the zero residual, so it is never worse than alone
+            return scored(seed_index, alone, sampled(state0), state0)
         best_rank, best_residual, opt_state = rank(alone_scores), residual, optimiser.init(residual)
         # "rmse" from a crashing flight: the soft peak first, until a flight within the crash distance is found.
         rmse_phase = objective == "rmse" and best_rank[0] == 0
-        if method == "cem":  # its first sample is the zero residual, so it is never worse than alone
-            return scored(seed_index, alone, sampled(state0), state0)
         for i in range(1, iterations + 1):
             residual, opt_state = update(residual, opt_state, state0, jnp.asarray(rmse_phase))
             if i % 25 == 0 or i == iterations:
