@@ -6,8 +6,8 @@ A light corner of the robust box (mass x0.8, inertia x1.2, kT x0.8) and its heav
 x1.2, inertia x0.8, kT x1.2) with the same kQ, tau and k_yaw have the same mass/kT: they
 hover at the same PWMs and spin, so a policy that sees one observation cannot tell them
 apart in hover, while the light one has 1/2.25 of the heavy one's roll and pitch authority
-(kT / inertia). For each of the four (kQ, tau) pairs at k_yaw x0.5 (where the shipped policy
-crashes five of the eight twins and flies two more above 0.1 m) this designs the
+(kT / inertia). For each of the four (kQ, tau) pairs at k_yaw x0.5 (where the robust policy
+crashed five of the eight twins before its focus stages) this designs the
 relaxed-hover baseline (default `BaselineConfig`) on the light twin, on the vehicle between
 them (mass, inertia and kT nominal) and on the heavy twin, and flies each design, and the
 policy, on both twins: hover with rotor 1 failed, the SPEC seeds, 40 s. Writes its table

@@ -138,8 +138,9 @@ def robust_targets(results: dict, policy: str, reference: str | None = None, hov
         crashing = sum(m[lab]["crashes"] > 0 for lab in sc["corners"])
         meeting = sum(m[lab]["crashes"] == 0 and float(m[lab]["rmse_worst"]) <= hover_rmse for lab in sc["corners"])
         above = len(sc["corners"]) - crashing - meeting
+        fly = "flies" if above == 1 else "fly"
         add(f"hover worst-seed rmse <= {hover_rmse} m at every parameter corner",
-            f"{crashing} of {len(sc['corners'])} corners crash, {above} fly above {hover_rmse} m, {meeting} within; "
+            f"{crashing} of {len(sc['corners'])} corners crash, {above} {fly} above {hover_rmse} m, {meeting} within; "
             f"worst {rmse:.3f} m ({case})", crashing == 0 and rmse <= hover_rmse)
     if "paper" in sc and reference is not None:
         ref = results["controllers"][reference]["metrics"]

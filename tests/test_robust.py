@@ -294,7 +294,7 @@ def test_robust_targets_pass_and_fail_on_the_right_figures():
     results["controllers"]["robust"]["metrics"]["hover_rotor1_mass1.2_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw2"][
         "rmse_worst"] = 0.12
     corner = next(t for t in robust_targets(results, "robust") if "corner" in t["criterion"])
-    assert corner["figure"].startswith("1 of 64 corners crash, 1 fly above 0.1 m, 62 within; worst inf m")
+    assert corner["figure"].startswith("1 of 64 corners crash, 1 flies above 0.1 m, 62 within; worst inf m")
     assert not corner["passed"]
 
 
@@ -416,18 +416,19 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
 def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle():
     """policies/robust.npz through the NumPy inference module (a short version of the
     scenarios report, eval/scenarios): a failure mid-flight with each rotor, the saddle
-    in 5 m/s wind, and three corners of the randomisation box that its focus stages (16-20)
+    in 5 m/s wind, and four corners of the randomisation box that its focus stages (16-26)
     taught it, without a crash: two heavy ones with low inertia and slow motors (mass, kT x1.2,
     inertia x0.8, tau x1.3, k_yaw x0.5, kQ x1.2 or x0.8: 100 and 6 of 100 flights crashed before),
-    flown within 0.1 m, and the light twin of the first with fast motors (mass, kT x0.8,
-    inertia x1.2, kQ x1.2, tau x0.7, k_yaw x0.5: every flight crashed before)."""
+    flown within 0.1 m, and the light twin of the first (mass, kT x0.8, inertia x1.2, kQ x1.2,
+    k_yaw x0.5) with fast motors (tau x0.7: every flight crashed before stage 16) and with slow
+    ones (tau x1.3: every flight crashed before stage 21, 7-8 s after the failure)."""
     policy = Policy.load(ROOT / "policies" / "robust.npz")
     heavy = [Case("hover", mass_scale=1.2, inertia_scale=0.8, k_thrust_scale=1.2, k_torque_scale=k_torque,
                   motor_tau_scale=1.3, k_yaw_scale=0.5) for k_torque in (1.2, 0.8)]
-    light = Case("hover", mass_scale=0.8, inertia_scale=1.2, k_thrust_scale=0.8, k_torque_scale=1.2,
-                 motor_tau_scale=0.7, k_yaw_scale=0.5)
+    light = [Case("hover", mass_scale=0.8, inertia_scale=1.2, k_thrust_scale=0.8, k_torque_scale=1.2,
+                  motor_tau_scale=motor_tau, k_yaw_scale=0.5) for motor_tau in (0.7, 1.3)]
     cases = ([Case("hover", failed_rotor=k, start="upset") for k in (1, 2, 3, 4)]
-             + [Case("saddle", 5.0, failed_rotor=1)] + heavy + [light])
+             + [Case("saddle", 5.0, failed_rotor=1)] + heavy + light)
     run = run_cases(numpy_controller(policy), cases, seeds=6, duration_s=10.0, record=0, seed=7)
     assert [m["crashes"] for m in run.metrics] == [0] * len(cases), [c.label for c in run.cases]
     assert max(m["rmse_worst"] for m in run.metrics[:4]) < 0.15

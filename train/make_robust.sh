@@ -14,7 +14,7 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-14 (and 15-20, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
+# Stages 2-14 (and 15-25, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
 # (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
 # passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
 # their term weighted 0.05; 0: continuing flights only).
@@ -40,14 +40,14 @@ python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --ou
     refine_envs=128 refine_eval_every=10 refine_huber=0.05 param_corner_fraction=0.3 \
     param_corner_high=0.2,0.8,0.5,0.5,0.5,0.2 refine_clip_gradient=0.1 $common
 start="$out/stage15/refine_last_policy.npz"
-# Stages 16-20: focus stages. A share of the vehicles (param_focus_fraction) is drawn from a list of
+# Stages 16-25: focus stages. A share of the vehicles (param_focus_fraction) is drawn from a list of
 # named vehicles (param_focus: the scenario report's labels; "mass1" is the nominal vehicle): the corners
 # the stage before flew worst, their twins, and from stage 20 on the nominal vehicle, which keeps the
 # nominal hover within 20% of paper_hover.npz. Stage 16 ran before param_focus existed, with the same
 # distribution drawn by a script of its own (other random numbers); the others ran as written here.
-focus_stage() {  # focus_stage STAGE FRACTION LIST
+focus_stage() {  # focus_stage STAGE FRACTION LIST [LEARNING_RATE]
     python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --out "$out/stage$1" \
-        --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr=5e-5 \
+        --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr="${4:-5e-5}" \
         refine_envs=128 refine_eval_every=10 refine_huber=0.05 refine_clip_gradient=0.1 param_corner_fraction=0.3 \
         param_focus_fraction="$2" param_focus="$3" $common
     start="$out/stage$1/refine_last_policy.npz"
@@ -92,4 +92,31 @@ focus_stage 20 0.6 "mass0.8_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw2,mass0.8_inertia0
     mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,\
     mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5,mass1,\
     mass1,mass1,mass1,mass1,mass1,mass1,mass1"
+# Stages 21-26: the slow-motor light corner (mass x0.8, inertia x1.2, kT x0.8, kQ x1.2, tau x1.3,
+# k_yaw x0.5), which every stage before crashed, with its heavy twin alone (21), then with the
+# corners that stage flew worst and the nominal vehicle (22-26; each list extends the one before;
+# from 25 on at a lower learning rate).
+slow_light=mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5
+slow_heavy=mass1.2_inertia0.8_kT1.2_kQ1.2_tau1.3_kyaw0.5
+fast_light=mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5
+fast_heavy=mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5
+fast_heavy_inertia=mass1.2_inertia1.2_kT1.2_kQ1.2_tau0.7_kyaw0.5
+light_high_kT=mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw0.5
+nominal8=mass1,mass1,mass1,mass1,mass1,mass1,mass1,mass1
+focus_stage 21 1 "$slow_light,$slow_heavy"
+list="$slow_light,$slow_light,$slow_light,$slow_light,$slow_light,$slow_light,$slow_heavy,$slow_heavy,\
+$fast_heavy,$fast_heavy,$fast_heavy_inertia,$fast_light,$fast_light,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,\
+mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass0.8_inertia1.2_kT1.2_kQ0.8_tau1.3_kyaw2,\
+mass0.8_inertia1.2_kT1.2_kQ0.8_tau0.7_kyaw2,mass0.8_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw2,\
+mass0.8_inertia1.2_kT1.2_kQ0.8_tau1.3_kyaw0.5,$light_high_kT,mass0.8_inertia1.2_kT1.2_kQ1.2_tau1.3_kyaw2,\
+mass1.2_inertia0.8_kT1.2_kQ0.8_tau0.7_kyaw0.5,mass1.2_inertia0.8_kT1.2_kQ0.8_tau1.3_kyaw0.5,$nominal8"
+focus_stage 22 0.6 "$list"
+list="$list,$nominal8"
+focus_stage 23 0.6 "$list"
+list="$list,$fast_light,$light_high_kT,$light_high_kT,$fast_heavy,$slow_light,$slow_light"
+focus_stage 24 0.6 "$list"
+list="$list,$fast_light,$fast_light,$fast_heavy,$fast_heavy,$fast_heavy_inertia,$fast_heavy_inertia"
+focus_stage 25 0.6 "$list" 3e-5
+list="$list,$slow_light,$slow_light,$slow_light,$slow_light,$nominal8"
+focus_stage 26 0.6 "$list" 3e-5
 echo "robust policy: $start"
