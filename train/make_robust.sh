@@ -14,7 +14,7 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-14 (and 15-25, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
+# Stages 2-14 (and 15-26, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
 # (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
 # passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
 # their term weighted 0.05; 0: continuing flights only).
@@ -40,7 +40,7 @@ python -m quadjax.refine --policy "$start" --preset robust --iterations 600 --ou
     refine_envs=128 refine_eval_every=10 refine_huber=0.05 param_corner_fraction=0.3 \
     param_corner_high=0.2,0.8,0.5,0.5,0.5,0.2 refine_clip_gradient=0.1 $common
 start="$out/stage15/refine_last_policy.npz"
-# Stages 16-25: focus stages. A share of the vehicles (param_focus_fraction) is drawn from a list of
+# Stages 16-26: focus stages. A share of the vehicles (param_focus_fraction) is drawn from a list of
 # named vehicles (param_focus: the scenario report's labels; "mass1" is the nominal vehicle): the corners
 # the stage before flew worst, their twins, and from stage 20 on the nominal vehicle, which keeps the
 # nominal hover within 20% of paper_hover.npz. Stage 16 ran before param_focus existed, with the same
