@@ -421,7 +421,7 @@ def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle()
     inertia x0.8, tau x1.3, k_yaw x0.5, kQ x1.2 or x0.8: 100 and 6 of 100 flights crashed before),
     flown within 0.1 m, and the light twin of the first (mass, kT x0.8, inertia x1.2, kQ x1.2,
     k_yaw x0.5) with fast motors (tau x0.7: every flight crashed before stage 16) and with slow
-    ones (tau x1.3: every flight crashed before stage 21, 7-8 s after the failure)."""
+    ones (tau x1.3: every flight crashed before stage 21; stage 20's file crashes it within these 10 s)."""
     policy = Policy.load(ROOT / "policies" / "robust.npz")
     heavy = [Case("hover", mass_scale=1.2, inertia_scale=0.8, k_thrust_scale=1.2, k_torque_scale=k_torque,
                   motor_tau_scale=1.3, k_yaw_scale=0.5) for k_torque in (1.2, 0.8)]
