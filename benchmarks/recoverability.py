@@ -28,6 +28,10 @@ t >= 5 s.
 A correction whose 40 s flight stays within 3 m proves the flight could be saved (it is a
 flight of the same simulator); one that does not proves nothing, but says the search did not
 find one (a flight can stay within 3 m for the steps searched and crash later).
+Each searched seed's row also describes its start: tilt, body rate, speed and the body rate
+that no thrust can oppose (`start_descriptions`: about the neighbours' diagonal, where the
+opposite rotor's thrust is the only thrust torque left, in the sense it turns the vehicle), and
+the report names the starts where that rate is largest.
 The search is local: it saves near misses (an intermediate robust iterate's two rotor-3
 upset crashes, 3.3 and 3.4 m alone, came down to 2.1 and 2.3 m), not flights that diverge
 far (the second command: any_rotor_hover.npz's seed 66, 32 m alone, 4.3 m at best). The
@@ -66,6 +70,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine_description, write_section  # noqa: E402
 
 from quadjax.baseline import BaselineConfig, BaselineController  # noqa: E402
+from quadjax.dynamics import rotor_positions  # noqa: E402
 from quadjax.env import EnvConfig, QuadrotorEnv  # noqa: E402
 from quadjax.evaluation import STARTS, Case, Controller, jax_controller, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
@@ -215,6 +220,25 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     return search
 
 
+def start_descriptions(start: Any, failed_rotor: int, params: Any) -> dict[str, np.ndarray]:
+    """The states at the failure (a recorded flight's row 0, one per seed): tilt (deg), |body rate|
+    (rad/s), speed (m/s) and the body rate no thrust can oppose (rad/s). With one rotor failed, the
+    roll-pitch torque about the axis along the two neighbours' diagonal comes from the opposite
+    rotor's thrust alone, so it only ever pushes one way: a rate about that axis in that sense can
+    be slowed by the rotors' gyroscopic term, not by any thrust."""
+    q = np.asarray(start.quaternion, np.float64)
+    rates = np.asarray(start.body_rates, np.float64)
+    positions = np.asarray(rotor_positions(params))
+    opposite = (failed_rotor + 1) % 4  # 0-based index of the rotor opposite the failed one
+    neighbour = positions[failed_rotor % 4]  # the next rotor round: one of the two neighbours
+    pushes = np.array([-positions[opposite, 1], positions[opposite, 0]])  # the opposite thrust's torque axis
+    axis = neighbour / np.linalg.norm(neighbour)
+    axis = axis * np.sign(axis @ pushes)
+    upright = np.sqrt(q[..., 0] ** 2 + q[..., 3] ** 2)  # cos(tilt / 2)
+    return {"tilt_deg": np.degrees(2 * np.arccos(np.minimum(1.0, upright))), "rate": np.linalg.norm(rates, axis=-1),
+            "unopposed_rate": rates[..., :2] @ axis, "speed": np.linalg.norm(np.asarray(start.velocity), axis=-1)}
+
+
 def cem_search(costs: Callable[[jax.Array], jax.Array], shape: tuple[int, ...], iterations: int,
                population: int, elite: int = 24, seed: int = 0) -> jax.Array:
     """The cross-entropy method: each iteration samples `population` candidates from a Gaussian
@@ -302,7 +326,9 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     case = Case("hover", failed_rotor=args.rotor, start=args.start, **parse_vehicle(args.vehicle))
     who_text, evaluated, traceable = build_controller(args, case)
-    run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
+    run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=args.seeds)
+    starts = start_descriptions(jax.tree.map(lambda a: a[0] if a.ndim > 1 else a, run.record), args.rotor,
+                                case.vehicle(make_params("paper")))
     crash_mask = np.asarray(run.per_seed["crashed"]).reshape(-1)
     crashed = np.nonzero(crash_mask)[0].tolist()
     targets = crashed if args.only is None else args.only
@@ -319,6 +345,7 @@ def main(argv: list[str] | None = None) -> None:
     for i in targets:
         r = search(i)
         r["crashed"] = i in crashed
+        r["start"] = {name: float(values[i]) for name, values in starts.items()}
         if not r["crashed"] and r["alone"] > CRASH_DISTANCE:
             raise RuntimeError(f"seed {i}: the start rebuilt here does not fly as in the evaluation")
         if r["crashed"] and r["alone"] <= CRASH_DISTANCE:
@@ -328,7 +355,9 @@ def main(argv: list[str] | None = None) -> None:
               f"its 40 s flight: peak {r['flight_peak']:.3f} m, rmse {r['flight_rmse']:.3f} m (goal error at t = "
               + ", ".join(f"{t:g} s {e:.3f} m" for t, e in r["flight_at"].items()) + ")", flush=True)
     command = "python benchmarks/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    table = "\n".join(f"| {r['seed']} | {'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
+    table = "\n".join(f"| {r['seed']} | {r['start']['tilt_deg']:.1f} | {r['start']['rate']:.2f} | "
+                      f"{r['start']['unopposed_rate']:.2f} | {r['start']['speed']:.2f} | "
+                      f"{'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
                       f"{'yes' if r['flight_peak'] <= CRASH_DISTANCE else 'not found'} | {r['flight_peak']:.3f} | "
                       f"{r['flight_rmse']:.3f} |" for r in rows)
     searched = (
@@ -344,14 +373,22 @@ def main(argv: list[str] | None = None) -> None:
            + ("peak goal error" if args.objective == "peak" else "rmse over t >= 5 s within 3 m, else peak"))
         + ". The best correction is then flown for 40 s (the controller alone "
         "after it) and scored as the evaluation scores a flight (rmse over t >= 5 s; inf: a crash). A 40 s flight "
-        "within 3 m proves the flight can be saved; above, no correction was found.\n\n"
-        "| seed | crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
-        "saved (40 s) | 40 s flight: peak (m) | rmse (m) |\n|---|---|---|---|---|---|---|\n" + table
+        "within 3 m proves the flight can be saved; above, no correction was found. The start: tilt, body rate, "
+        "the body rate no thrust can oppose (about the neighbours' diagonal, in the sense the opposite rotor's "
+        "thrust turns the vehicle: the only thrust torque about that axis, so only the rotors' gyroscopic "
+        "term can slow it) and speed.\n\n"
+        "| seed | start: tilt (deg) | body rate (rad/s) | rate no thrust opposes (rad/s) | speed (m/s) | "
+        "crashed in the evaluation | peak goal error, controller alone (m) | best correction found (m) | "
+        "saved (40 s) | 40 s flight: peak (m) | rmse (m) |\n|---|---|---|---|---|---|---|---|---|---|---|\n" + table
     ) if rows else " No seed searched."
+    top = np.argsort(-starts["unopposed_rate"])[:3]
+    unopposed = (f" Over the {args.seeds} starts, the largest rates no thrust opposes: "
+                 + ", ".join(f"{starts['unopposed_rate'][i]:.2f} rad/s (seed {i}{', crashed' * bool(crash_mask[i])})"
+                             for i in top) + ".")
     body = (f"## Recoverability of crashed flights (`benchmarks/recoverability.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"{who_text[0].upper() + who_text[1:]}, {case.label}: {len(crashed)} of {args.seeds} seeds crash"
-            f"{others}.{searched}\n\nTotal {time.perf_counter() - t0:.0f} s.")
+            f"{others}.{unopposed}{searched}\n\nTotal {time.perf_counter() - t0:.0f} s.")
     print(body)
     if not args.no_record:
         name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
