@@ -99,6 +99,25 @@ def parse_vehicle(text: str) -> dict[str, float]:
     return scales
 
 
+def case_env_and_starts(case: Case, seeds: int) -> tuple[QuadrotorEnv, Callable[[int], Any]]:
+    """The environment the search flies (hover, `case`'s failed rotor, 40 s) and seed index -> the
+    state at the failure, as `run_cases` draws it for that seed (its seed keys)."""
+    base = make_params("paper")
+    steps = int(round(DURATION_S / float(base.dt)))
+    # pwm_clip_gradient only changes the gradient at the PWM clip, not the flight.
+    env = QuadrotorEnv(EnvConfig(failed_rotors=(case.failed_rotor,), trajectories=("hover",),
+                                 episode_length=steps + 1, pwm_clip_gradient=0.1),
+                       base, randomize_params=lambda key, p: p)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)  # run_cases' seed keys
+    start = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), STARTS[case.start])
+
+    def start_of(seed_index: int) -> Any:
+        return env.reset_to(keys[seed_index], params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
+                            trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
+                            wind_level=jnp.float32(case.wind_level), start=start)
+    return env, start_of
+
+
 def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int, tail: int, iterations: int,
                 lr: float, objective: str = "peak", method: str = "adam", population: int = 1024,
                 knot_steps: int = 10) -> Callable[[int], dict[str, Any]]:
@@ -118,12 +137,7 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
     steps = int(round(DURATION_S / float(base.dt)))
     if horizon + tail > steps:
         raise SystemExit(f"--horizon + --tail must be at most {steps} steps, got {horizon + tail}")
-    # pwm_clip_gradient only changes the gradient at the PWM clip, not the flight.
-    env = QuadrotorEnv(EnvConfig(failed_rotors=(case.failed_rotor,), trajectories=("hover",),
-                                 episode_length=steps + 1, pwm_clip_gradient=0.1),
-                       base, randomize_params=lambda key, p: p)
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)  # run_cases' seed keys
-    start = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), STARTS[case.start])
+    env, start_of = case_env_and_starts(case, seeds)
     memory0 = controller.init(1)
     optimiser = optax.adam(lr)
     first_row = int(round(HOLD_TIME / float(base.dt)))  # the rmse window starts at this row (row 0: t = 0)
@@ -187,9 +201,7 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
         return jnp.repeat(knots, knot_steps, axis=0)[:horizon]
 
     def search(seed_index: int) -> dict[str, Any]:
-        state0 = env.reset_to(keys[seed_index], params=case.vehicle(base), failed_rotor=jnp.int32(case.failed_rotor),
-                              trajectory_kind=jnp.int32(MANEUVERS.index(case.maneuver)),
-                              wind_level=jnp.float32(case.wind_level), start=start)
+        state0 = start_of(seed_index)
         residual = jnp.zeros((horizon, 4), jnp.float32)
         alone_scores = score(residual, state0)
         alone = float(alone_scores[0])
@@ -221,7 +233,7 @@ def make_search(controller: Controller, case: Case, seeds: int, *, horizon: int,
 
 
 def start_descriptions(start: Any, failed_rotor: int, params: Any) -> dict[str, np.ndarray]:
-    """The states at the failure (a recorded flight's row 0, one per seed): tilt (deg), |body rate|
+    """The states at the failure (`QuadState`s, stacked one per seed): tilt (deg), |body rate|
     (rad/s), speed (m/s) and the body rate no thrust can oppose (rad/s). With one rotor failed, the
     roll-pitch torque about the axis along the two neighbours' diagonal comes from the opposite
     rotor's thrust alone, so it only ever pushes one way: a rate about that axis in that sense can
@@ -326,8 +338,9 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     case = Case("hover", failed_rotor=args.rotor, start=args.start, **parse_vehicle(args.vehicle))
     who_text, evaluated, traceable = build_controller(args, case)
-    run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=args.seeds)
-    starts = start_descriptions(jax.tree.map(lambda a: a[0] if a.ndim > 1 else a, run.record), args.rotor,
+    run = run_cases(evaluated, [case], seeds=args.seeds, duration_s=DURATION_S, record=0)
+    start_of = case_env_and_starts(case, args.seeds)[1]
+    starts = start_descriptions(jax.vmap(start_of)(jnp.arange(args.seeds)).pipeline_state.quad, args.rotor,
                                 case.vehicle(make_params("paper")))
     crash_mask = np.asarray(run.per_seed["crashed"]).reshape(-1)
     crashed = np.nonzero(crash_mask)[0].tolist()
