@@ -10,7 +10,9 @@ steps with the deterministic policy and takes an Adam step on
     mean over steps and vehicles of  huber(|p_goal - p|) + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
 
 (m^2; huber is the square up to `refine_huber` m and linear beyond; the second term
-keeps the PWMs from chattering), back-propagated through the
+keeps the PWMs from chattering; with `refine_log_floor` > 0 each vehicle's mean over the
+steps enters as log(1 + mean / floor), so vehicles pull by their relative error and a
+precise one is not drowned by one far off), back-propagated through the
 dynamics of the window (truncated backpropagation through time). The flights go on
 from one window to the next and restart with fresh draws when they end, so the
 windows cover the whole episode: the transient after the failure and the long hover.
@@ -115,15 +117,23 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
 
         return jax.lax.scan(body, env_state, None, length=horizon)
 
+    def cost(sq, smooth):
+        """Mean over the vehicles of each one's mean cost over the window, or (`refine_log_floor`
+        > 0) of log(1 + that cost / floor)."""
+        per_vehicle = jnp.mean(sq + weight * smooth, axis=0)
+        if config.refine_log_floor > 0:
+            per_vehicle = jnp.log1p(per_vehicle / config.refine_log_floor)
+        return jnp.mean(per_vehicle)
+
     def window(actor_params, env_state, key):
         final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine_horizon, config.refine_huber)
-        loss = jnp.mean(sq + weight * smooth)
+        loss = cost(sq, smooth)
         transient_sq = jnp.zeros(())
         if config.refine_transient_envs:
             # Fresh failures, flown through the spin-up; squared error up to the crash distance.
             fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
             _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
-            loss = loss + config.refine_transient_weight * jnp.mean(tsq + weight * tsmooth)
+            loss = loss + config.refine_transient_weight * cost(tsq, tsmooth)
             transient_sq = jnp.mean(tsq)
         return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq)
 

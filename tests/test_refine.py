@@ -87,6 +87,31 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     assert float(refiner.loss_terms(stepped, env_state, key)["loss"]) < float(loss)
 
 
+def test_refine_log_floor_takes_each_vehicles_log_cost():
+    """With refine_log_floor each vehicle's window cost c enters as log(1 + c / floor): for one
+    vehicle that is the plain loss through log1p; for several it is their mean, below log1p of the
+    plain mean wherever the vehicles differ (Jensen), so the log is taken per vehicle; and its
+    gradient descends it."""
+    floor = 1e-4
+    for envs in (1, 4):
+        base, trainer, _, actor, act = _setup(refine_envs=envs, refine_horizon=10)
+        plain = make_refiner(base, trainer.env, act)
+        logged = make_refiner(base.replace(refine_log_floor=floor), trainer.env, act)
+        env_state = plain.chunk(plain.init(actor, jax.random.PRNGKey(1)))[0].env_state
+        plain_loss = float(plain.loss_terms(actor, env_state)["loss"])
+        log_loss = float(logged.loss_terms(actor, env_state)["loss"])
+        if envs == 1:
+            np.testing.assert_allclose(log_loss, np.log1p(plain_loss / floor), rtol=1e-5)
+        else:
+            assert log_loss < np.log1p(plain_loss / floor) - 1e-3
+    loss, grads = logged.loss_and_grad(actor, env_state)
+    norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
+    stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
+    assert float(logged.loss_and_grad(stepped, env_state)[0]) < float(loss)
+    with pytest.raises(ValueError, match="refine_log_floor"):
+        base.replace(refine_log_floor=-1.0).validate()
+
+
 def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
     """The paper_hover policy holds the rotor opposite the failed one at PWM 0: with the exact
     clip derivative that rotor tells the gradient nothing; with refine_clip_gradient it does."""
