@@ -177,11 +177,13 @@ class TrainConfig:
     refine_transient_weight: float = 1.0
     """Weight of the fresh-failure term in the refinement loss. Its uncapped squared error is
     large in the spin-up; a weight below 1 keeps it from outweighing the long hover's precision."""
-    refine_log_floor: float = 0.0
-    """0: the refinement loss is the plain mean over vehicles. > 0 (m^2): each vehicle's mean cost
-    c over the window (continuing and fresh-failure flights alike) enters as log(1 + c / floor),
-    so every vehicle pulls by its error relative to its own, above the floor: one hovering 2 cm
-    off weighs as much as one 20 cm off, and a corner that cannot be flown, far off, no more."""
+    refine_relative_floor: float = 0.0
+    """0: the continuing flights' term of the refinement loss is the plain mean over vehicles. > 0
+    (m^2): each vehicle's mean cost c over the window is weighted by 1 / (floor + c) (the weights
+    scaled to mean 1 and not differentiated: the gradient of the mean of log(floor + c), at the
+    plain mean's size), so vehicles pull by their error relative to their own: one hovering 2 cm
+    off weighs as much as one 20 cm off, and a corner that cannot be flown, far off, no more. The
+    fresh-failure term keeps the plain mean, so its worst flights still weigh in proportion."""
     refine_chunk: int = 25
     """Refinement steps per jitted call."""
     refine_eval_every: int = 4
@@ -299,7 +301,7 @@ class TrainConfig:
              f"must be empty or {len(randomization.PARAM_SCALE_RANGES)} probabilities in [0, 1] "
              f"(one per field of {', '.join(randomization.PARAM_SCALE_RANGES)})")
         need(0.0 <= self.refine_clip_gradient <= 1.0, "refine_clip_gradient", "must be in [0, 1]")
-        need(math.isfinite(self.refine_log_floor) and self.refine_log_floor >= 0, "refine_log_floor",
+        need(math.isfinite(self.refine_relative_floor) and self.refine_relative_floor >= 0, "refine_relative_floor",
              "must be finite and >= 0 (0: the plain mean)")
         need(math.isfinite(self.refine_transient_weight) and self.refine_transient_weight > 0,
              "refine_transient_weight", "must be finite and > 0")

@@ -10,9 +10,9 @@ steps with the deterministic policy and takes an Adam step on
     mean over steps and vehicles of  huber(|p_goal - p|) + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
 
 (m^2; huber is the square up to `refine_huber` m and linear beyond; the second term
-keeps the PWMs from chattering; with `refine_log_floor` > 0 each vehicle's mean over the
-steps enters as log(1 + mean / floor), so vehicles pull by their relative error and a
-precise one is not drowned by one far off), back-propagated through the
+keeps the PWMs from chattering; with `refine_relative_floor` > 0 each vehicle's mean over
+the steps is weighted by 1 / (floor + that mean), so vehicles pull by their relative error
+and a precise one is not drowned by one far off), back-propagated through the
 dynamics of the window (truncated backpropagation through time). The flights go on
 from one window to the next and restart with fresh draws when they end, so the
 windows cover the whole episode: the transient after the failure and the long hover.
@@ -96,7 +96,8 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     `refine_chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
     change| per step; `loss_and_grad(actor_params, env_state, key)`: one window's loss and its
     gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
-    continuing-flight (Huber) and fresh-failure (plain) squared errors, without the gradient.
+    continuing-flight (Huber) and fresh-failure (plain) squared errors and each continuing
+    flight's cost (`vehicle_costs`), without the gradient.
     All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
     exported behaviour (`trainer.deterministic_action`)."""
     env = refine_env(config, base)
@@ -117,29 +118,34 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
 
         return jax.lax.scan(body, env_state, None, length=horizon)
 
-    def cost(sq, smooth):
-        """Mean over the vehicles of each one's mean cost over the window, or (`refine_log_floor`
-        > 0) of log(1 + that cost / floor)."""
-        per_vehicle = jnp.mean(sq + weight * smooth, axis=0)
-        if config.refine_log_floor > 0:
-            per_vehicle = jnp.log1p(per_vehicle / config.refine_log_floor)
-        return jnp.mean(per_vehicle)
+    def vehicle_costs(sq, smooth):
+        """Each vehicle's mean cost over the window."""
+        return jnp.mean(sq + weight * smooth, axis=0)
+
+    def continuing_term(costs):
+        """The plain mean of the vehicles' costs, or (`refine_relative_floor` > 0) their mean weighted
+        by 1 / (floor + cost), the weights scaled to mean 1 and held constant."""
+        if not config.refine_relative_floor:
+            return jnp.mean(costs)
+        w = jax.lax.stop_gradient(1.0 / (config.refine_relative_floor + costs))
+        return jnp.sum(w * costs) / jnp.sum(w)
 
     def window(actor_params, env_state, key):
         final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine_horizon, config.refine_huber)
-        loss = cost(sq, smooth)
+        costs = vehicle_costs(sq, smooth)
+        loss = continuing_term(costs)
         transient_sq = jnp.zeros(())
         if config.refine_transient_envs:
             # Fresh failures, flown through the spin-up; squared error up to the crash distance.
             fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
             _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
-            loss = loss + config.refine_transient_weight * cost(tsq, tsmooth)
+            loss = loss + config.refine_transient_weight * jnp.mean(tsq + weight * tsmooth)
             transient_sq = jnp.mean(tsq)
-        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq)
+        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq, costs)
 
     def one(state: RefineState, _):
         key, sub = jax.random.split(state.key)
-        (loss, (env_state, sq, du, tsq)), grads = jax.value_and_grad(window, has_aux=True)(
+        (loss, (env_state, sq, du, tsq, _)), grads = jax.value_and_grad(window, has_aux=True)(
             state.actor, state.env_state, sub)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.actor)
         new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
@@ -167,8 +173,8 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         return loss, grads
 
     def loss_terms(actor_params, env_state, key=None) -> dict:
-        loss, (_, sq, _, tsq) = window(actor_params, env_state, default_key(key))
-        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq}
+        loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, default_key(key))
+        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}
 
     return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad),
                    loss_terms=jax.jit(loss_terms))

@@ -87,29 +87,47 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     assert float(refiner.loss_terms(stepped, env_state, key)["loss"]) < float(loss)
 
 
-def test_refine_log_floor_takes_each_vehicles_log_cost():
-    """With refine_log_floor each vehicle's window cost c enters as log(1 + c / floor): for one
-    vehicle that is the plain loss through log1p; for several it is their mean, below log1p of the
-    plain mean wherever the vehicles differ (Jensen), so the log is taken per vehicle; and its
-    gradient descends it."""
+def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
+    """With refine_relative_floor the continuing flights' term is the vehicles' window costs c_i
+    weighted by 1 / (floor + c_i), the weights scaled to mean 1: the plain mean as the floor grows
+    large, and a gradient (descending the loss) unlike the plain one; the fresh-failure term is
+    left plain."""
+    base, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    plain = make_refiner(base, trainer.env, act)
+    env_state = plain.chunk(plain.init(actor, jax.random.PRNGKey(1)))[0].env_state
+    terms = plain.loss_terms(actor, env_state)
+    costs = np.asarray(terms["vehicle_costs"], np.float64)
+    assert costs.shape == (4,) and np.ptp(costs) > 0.1 * costs.max()  # the vehicles differ
+    np.testing.assert_allclose(float(terms["loss"]), costs.mean(), rtol=1e-5)
     floor = 1e-4
-    for envs in (1, 4):
-        base, trainer, _, actor, act = _setup(refine_envs=envs, refine_horizon=10)
-        plain = make_refiner(base, trainer.env, act)
-        logged = make_refiner(base.replace(refine_log_floor=floor), trainer.env, act)
-        env_state = plain.chunk(plain.init(actor, jax.random.PRNGKey(1)))[0].env_state
-        plain_loss = float(plain.loss_terms(actor, env_state)["loss"])
-        log_loss = float(logged.loss_terms(actor, env_state)["loss"])
-        if envs == 1:
-            np.testing.assert_allclose(log_loss, np.log1p(plain_loss / floor), rtol=1e-5)
-        else:
-            assert log_loss < np.log1p(plain_loss / floor) - 1e-3
-    loss, grads = logged.loss_and_grad(actor, env_state)
+    relative = make_refiner(base.replace(refine_relative_floor=floor), trainer.env, act)
+    w = 1.0 / (floor + costs)
+    np.testing.assert_allclose(float(relative.loss_terms(actor, env_state)["loss"]), np.sum(w * costs) / np.sum(w),
+                               rtol=1e-5)
+    huge = make_refiner(base.replace(refine_relative_floor=1e6), trainer.env, act)
+    np.testing.assert_allclose(float(huge.loss_terms(actor, env_state)["loss"]), costs.mean(), rtol=1e-5)
+
+    loss, grads = relative.loss_and_grad(actor, env_state)
+    _, plain_grads = plain.loss_and_grad(actor, env_state)
+    flat = lambda g: np.concatenate([np.ravel(x) for x in jax.tree.leaves(g)])  # noqa: E731
+    cosine = flat(grads) @ flat(plain_grads) / (np.linalg.norm(flat(grads)) * np.linalg.norm(flat(plain_grads)))
+    assert cosine < 0.999
     norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
     stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
-    assert float(logged.loss_and_grad(stepped, env_state)[0]) < float(loss)
-    with pytest.raises(ValueError, match="refine_log_floor"):
-        base.replace(refine_log_floor=-1.0).validate()
+    assert float(relative.loss_and_grad(stepped, env_state)[0]) < float(loss)
+
+    # The fresh-failure term is the plain mean, with or without the floor.
+    fresh = {floor_: make_refiner(base.replace(refine_relative_floor=floor_, refine_transient_envs=4,
+                                               refine_transient_horizon=30, refine_smoothness=0.0),
+                                  trainer.env, act).loss_terms(actor, env_state, jax.random.PRNGKey(3))
+             for floor_ in (0.0, floor)}
+    for t in fresh.values():
+        c = np.asarray(t["vehicle_costs"], np.float64)
+        w = 1.0 / (floor + c) if t is fresh[floor] else np.ones_like(c)
+        np.testing.assert_allclose(float(t["loss"]), np.sum(w * c) / np.sum(w) + float(t["transient_squared_error"]),
+                                   rtol=1e-5)
+    with pytest.raises(ValueError, match="refine_relative_floor"):
+        base.replace(refine_relative_floor=-1.0).validate()
 
 
 def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
