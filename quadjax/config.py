@@ -188,6 +188,9 @@ class TrainConfig:
     """Refinement steps per jitted call."""
     refine_eval_every: int = 4
     """Refinement chunks between evaluations (the same seeds each time)."""
+    refine_keep_evaluated: bool = False
+    """Also export every evaluated iterate, as `refine_policies/iteration_N.npz` in the run directory:
+    to pick among them by another measure than the evaluation's (a scenario report, say)."""
 
     # -- schedule, logging, checkpoints -----------------------------------------
     total_steps: int = 27_000

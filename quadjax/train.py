@@ -261,7 +261,8 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
     the starting policy included, so refining never exports a worse-evaluated policy; and
     `refine_last_policy.npz`, the last iterate (on a task where some evaluation vehicles
     cannot be saved, the crash count stalls and the best stays early: judge the last one with
-    `quadjax.scenarios`). `metadata`
+    `quadjax.scenarios`); with `refine_keep_evaluated`, every evaluated iterate in
+    `refine_policies/`. `metadata`
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     from quadjax.refine import trainer_refiner
     from quadjax.trainer import all_finite
@@ -302,6 +303,10 @@ def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                                        f"evaluation before that (iteration {best['iteration']})")
             if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
                 row.update(evaluate(state.actor))
+                if config.refine_keep_evaluated:
+                    (run_dir / "refine_policies").mkdir(exist_ok=True)
+                    export(run_dir / "refine_policies" / f"iteration_{row['iteration']}.npz", row,
+                           jax.device_get(state.actor))
                 if _is_better(row, best):
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)

@@ -148,7 +148,8 @@ def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     config = tiny_config(total_steps=40, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
-                         refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5)
+                         refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5,
+                         refine_keep_evaluated=True)
     run = train(config, run_dir=tmp_path / "run", progress=False)
     with (run / "refine.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -161,6 +162,13 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     last = Policy.load(run / "refine_last_policy.npz")
     assert int(last.metadata["meta_refine_iterations"]) == 4
     assert float(last.metadata["meta_eval_return"]) == float(rows[-1]["eval_return"])
+    # refine_keep_evaluated: every evaluated iterate, the last one the same as refine_last_policy.npz.
+    kept = sorted((run / "refine_policies").glob("*.npz"))
+    assert [p.name for p in kept] == ["iteration_2.npz", "iteration_4.npz"]
+    for path, row in zip(kept, rows[1:], strict=True):
+        assert float(Policy.load(path).metadata["meta_eval_return"]) == float(row["eval_return"])
+    for w, v in zip(Policy.load(kept[-1]).weights, last.weights, strict=True):
+        np.testing.assert_array_equal(w, v)
 
 
 def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
