@@ -416,12 +416,13 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
 def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle():
     """policies/robust.npz through the NumPy inference module (a short version of the
     scenarios report, eval/scenarios): a failure mid-flight with each rotor, the saddle
-    in 5 m/s wind, and four corners of the randomisation box that its focus stages (16-26)
-    taught it, without a crash: two heavy ones with low inertia and slow motors (mass, kT x1.2,
-    inertia x0.8, tau x1.3, k_yaw x0.5, kQ x1.2 or x0.8: 100 and 6 of 100 flights crashed before),
-    flown within 0.1 m, and the light twin of the first (mass, kT x0.8, inertia x1.2, kQ x1.2,
+    in 5 m/s wind, and four corners of the randomisation box that its focus stages (16-29)
+    taught it, without a crash and within 0.1 m: two heavy ones with low inertia and slow motors
+    (mass, kT x1.2, inertia x0.8, tau x1.3, k_yaw x0.5, kQ x1.2 or x0.8: 100 and 6 of 100 flights
+    crashed before), and the light twin of the first (mass, kT x0.8, inertia x1.2, kQ x1.2,
     k_yaw x0.5) with fast motors (tau x0.7: every flight crashed before stage 16) and with slow
-    ones (tau x1.3: every flight crashed before stage 21; stage 20's file crashes it within these 10 s)."""
+    ones (tau x1.3: every flight crashed before stage 21, stage 20's file crashes it within these
+    10 s, and stage 26's flew it at 0.219 m over 40 s)."""
     policy = Policy.load(ROOT / "policies" / "robust.npz")
     heavy = [Case("hover", mass_scale=1.2, inertia_scale=0.8, k_thrust_scale=1.2, k_torque_scale=k_torque,
                   motor_tau_scale=1.3, k_yaw_scale=0.5) for k_torque in (1.2, 0.8)]
@@ -432,4 +433,4 @@ def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle()
     run = run_cases(numpy_controller(policy), cases, seeds=6, duration_s=10.0, record=0, seed=7)
     assert [m["crashes"] for m in run.metrics] == [0] * len(cases), [c.label for c in run.cases]
     assert max(m["rmse_worst"] for m in run.metrics[:4]) < 0.15
-    assert max(m["rmse_worst"] for m in run.metrics[5:7]) <= 0.1
+    assert max(m["rmse_worst"] for m in run.metrics[5:]) <= 0.1, [m["rmse_worst"] for m in run.metrics[5:]]

@@ -14,7 +14,7 @@ python -m quadjax.refine --policy "$out/distill/distilled_policy.npz" --preset r
     --out "$out/stage1" --no_progress --set refine_transient_envs=64 refine_lr=1e-4 refine_envs=64 \
     refine_eval_every=5 $common
 start="$out/stage1/refined_policy.npz"
-# Stages 2-14 (and 15-26, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
+# Stages 2-14 (and 15-29, below): each from the last iterate of the stage before. Columns: iterations, Huber scale
 # (m), learning rate, share of vehicles at the box corners (param_corner_fraction), derivative
 # passed through the PWM clip (refine_clip_gradient), fresh failures per step (refine_transient_envs,
 # their term weighted 0.05; 0: continuing flights only).
@@ -119,4 +119,21 @@ list="$list,$fast_light,$fast_light,$fast_heavy,$fast_heavy,$fast_heavy_inertia,
 focus_stage 25 0.6 "$list" 3e-5
 list="$list,$slow_light,$slow_light,$slow_light,$slow_light,$nominal8"
 focus_stage 26 0.6 "$list" 3e-5
+# Stage 27: the four kQ x1.2, k_yaw x0.5 twins alone (light and heavy, slow and fast motors).
+twins="$slow_light,$slow_heavy,$fast_light,$fast_heavy"
+focus_stage 27 1 "$twins"
+# Stages 28-29: 10 s windows (refine_horizon=1000, 64 vehicles) over 40 s flights, so the slow
+# oscillations that grow over 5-20 s at the slow light corner are in the gradient; the twins and the
+# nominal vehicle (a third of the draws), in 29 also the light corners with kQ x0.8. Stage 29 is 30
+# iterations: its 30th was the best of the iterates of a 300-iteration run (refine_keep_evaluated)
+# on the nominal hover and the light corners, and 30 iterations end there, to the bit.
+long_stage() {  # long_stage STAGE ITERATIONS EVAL_EVERY LIST
+    python -m quadjax.refine --policy "$start" --preset robust --iterations "$2" --out "$out/stage$1" \
+        --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr=2e-5 \
+        refine_envs=64 refine_eval_every="$3" refine_huber=0.05 refine_clip_gradient=0.1 param_corner_fraction=0.3 \
+        refine_horizon=1000 refine_episode_length=4000 refine_chunk=10 param_focus_fraction=1 param_focus="$4"
+    start="$out/stage$1/refine_last_policy.npz"
+}
+long_stage 28 200 2 "$twins,mass1,mass1"
+long_stage 29 30 3 "$twins,mass0.8_inertia1.2_kT0.8_kQ0.8_tau1.3_kyaw0.5,mass0.8_inertia1.2_kT0.8_kQ0.8_tau0.7_kyaw0.5,mass1,mass1"
 echo "robust policy: $start"
