@@ -30,6 +30,11 @@ def _setup(**changes):
     return config, trainer, policy, actor, act
 
 
+def _scalars(terms: dict) -> dict:
+    """`Refiner.loss_terms` less its per-vehicle costs, as floats."""
+    return {k: float(v) for k, v in terms.items() if k != "vehicle_costs"}
+
+
 def test_an_exported_policy_becomes_actor_parameters_with_the_same_actions():
     _, _, policy, actor, act = _setup()
     obs = np.random.default_rng(0).normal(size=(16, 22)).astype(np.float32) * 0.3
@@ -60,7 +65,7 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
         refiners[huber] = make_refiner(config, trainer.env, act)
         if env_state is None:
             env_state = refiners[huber].init(actor, jax.random.PRNGKey(0)).env_state
-        terms[huber] = {k: float(v) for k, v in refiners[huber].loss_terms(actor, env_state, key).items()}
+        terms[huber] = _scalars(refiners[huber].loss_terms(actor, env_state, key))
     small, large = terms[0.01], terms[1.0]
     assert small["transient_squared_error"] > 0
     np.testing.assert_allclose(small["transient_squared_error"], large["transient_squared_error"], rtol=1e-5)
@@ -75,7 +80,7 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     # refine_transient_weight scales the fresh-failure term (no smoothness term: the loss is the two errors).
     weighted = make_refiner(base.replace(refine_huber=0.01, refine_transient_envs=4, refine_transient_horizon=30,
                                          refine_smoothness=0.0, refine_transient_weight=0.25), trainer.env, act)
-    w = {k: float(v) for k, v in weighted.loss_terms(actor, env_state, key).items()}
+    w = _scalars(weighted.loss_terms(actor, env_state, key))
     np.testing.assert_allclose(w["transient_squared_error"], small["transient_squared_error"], rtol=1e-5)
     np.testing.assert_allclose(w["loss"], w["squared_error"] + 0.25 * w["transient_squared_error"], rtol=1e-5)
 
