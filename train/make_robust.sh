@@ -122,11 +122,11 @@ focus_stage 26 0.6 "$list" 3e-5
 # Stage 27: the four kQ x1.2, k_yaw x0.5 twins alone (light and heavy, slow and fast motors).
 twins="$slow_light,$slow_heavy,$fast_light,$fast_heavy"
 focus_stage 27 1 "$twins"
-# Stages 28-29: 10 s windows (refine_horizon=1000, 64 vehicles) over 40 s flights, so the slow
-# oscillations that grow over 5-20 s at the slow light corner are in the gradient; the twins and the
+# Stages 28-29: 10 s windows (refine_horizon=1000, 64 vehicles) over 40 s flights, long enough to
+# hold the slow oscillation that builds over 5-30 s at the slow light corner; the twins and the
 # nominal vehicle (a third of the draws), in 29 also the light corners with kQ x0.8. Stage 29 is 30
-# iterations: its 30th was the best of the iterates of a 300-iteration run (refine_keep_evaluated)
-# on the nominal hover and the light corners, and 30 iterations end there, to the bit.
+# iterations: of a 300-iteration run's kept iterates (refine_keep_evaluated), the 30th was the first
+# within both limits on the nominal hover and the light corners, and 30 iterations end there, to the bit.
 long_stage() {  # long_stage STAGE ITERATIONS EVAL_EVERY LIST
     python -m quadjax.refine --policy "$start" --preset robust --iterations "$2" --out "$out/stage$1" \
         --no_progress --set refine_transient_envs=16 refine_transient_weight=0.05 refine_lr=2e-5 \
