@@ -8,7 +8,7 @@ environment), `wrappers` (batching and fresh auto-resets), `rollout`
 `evaluation`/`eval`/`report` (the SPEC section 5 suite, `python -m quadjax.eval`),
 `baseline` (the classical relaxed-hover controller), `mjcf`/`render` (the MuJoCo
 model of the vehicle and offscreen videos, `python -m quadjax.render`),
-`gymnasium_env` (Gymnasium interface). The model is specified in SPEC.md; start with `help(quadjax.env)`.
+`gymnasium_env` (Gymnasium interface). The model is specified in docs/SPEC.md; start with `help(quadjax.env)`.
 
 The top-level names are loaded lazily, so `from quadjax.inference import
 Policy` works on a machine without JAX.

@@ -51,7 +51,8 @@ class TrainConfig:
     failed_rotors: tuple[int, ...] = (1,)
     """Rotors (1..4) one of which fails at each reset."""
     trajectories: tuple[str, ...] = ("hover",)
-    """Goal trajectories drawn at each reset (SPEC maneuvers and/or "random")."""
+    """Goal trajectories drawn at each reset (SPEC maneuvers, "random" waypoint paths and/or
+    "curve": random smooth curves)."""
     wind_range: tuple[float, float] = (0.0, 0.0)
     """Wind level V (m/s) drawn uniformly per episode."""
     episode_length: int = 1000
@@ -194,7 +195,8 @@ class TrainConfig:
 
     # -- schedule, logging, checkpoints -----------------------------------------
     total_steps: int = 27_000
-    """Vectorised env steps in the run (env transitions = this * num_envs)."""
+    """Vectorised env steps in the run (env transitions = this * num_envs), rounded up to
+    whole chunks of chunk_steps."""
     chunk_steps: int = 250
     """Vectorised env steps per jitted chunk; host code runs between chunks."""
     checkpoint_every: int = 4

@@ -59,10 +59,10 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
 from flax import struct
 
 from quadjax import dynamics, trajectories
+from quadjax._brax import Env, State
 from quadjax.params import QuadParams, make_params, validate_params
 from quadjax.randomization import StartDistribution
 
@@ -133,6 +133,9 @@ class EnvConfig:
             raise ValueError("EnvConfig.trajectories must name at least one trajectory")
         for name in self.trajectories:
             trajectories.trajectory_index(name)
+        for name in ("wind_range", "tilt_deg", "random_segment_time", "curve_rate"):
+            if len(getattr(self, name)) != 2:
+                raise ValueError(f"EnvConfig.{name} must be a (low, high) pair, got {getattr(self, name)!r}")
         lo, hi = self.wind_range
         if not (0.0 <= lo <= hi and math.isfinite(hi)):
             raise ValueError(f"EnvConfig.wind_range must satisfy 0 <= low <= high, got {self.wind_range}")

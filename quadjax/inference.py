@@ -59,6 +59,9 @@ class Policy:
         path = Path(path)
         if not path.is_file():
             raise PolicyFileError(f"policy file not found: {path}")
+        if not zipfile.is_zipfile(path):  # np.load would guess at other formats (and suggest unpickling)
+            raise PolicyFileError(f"{path} is not a readable .npz policy file (corrupt or truncated?): "
+                                  "not a zip archive (a .npz is one; a .npy or pickle is not)")
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
@@ -74,11 +77,24 @@ class Policy:
                 raise PolicyFileError(f"{source}: missing entry {key!r} (found {sorted(arrays)})")
             return arrays[key]
 
+        def numbers(key: str) -> np.ndarray:
+            value = np.asarray(need(key))
+            if value.dtype.kind not in "biuf":
+                raise PolicyFileError(f"{source}: {key!r} must hold numbers, has dtype {value.dtype}")
+            return value
+
         def scalar(key: str, kind=float):
-            value = need(key)
+            value = numbers(key)
             if value.shape != ():
                 raise PolicyFileError(f"{source}: {key!r} must be a scalar, has shape {value.shape}")
             return kind(value)
+
+        def positive(key: str, below: float = np.inf) -> float:
+            value = scalar(key)
+            if not 0.0 < value < below:
+                bound = f" and below {below:g}" if np.isfinite(below) else " and finite"
+                raise PolicyFileError(f"{source}: {key!r} must be positive{bound}, got {value!r}")
+            return value
 
         version = scalar("format_version", int)
         if version != FORMAT_VERSION:
@@ -95,8 +111,8 @@ class Policy:
         weights, biases = [], []
         width = OBS_SIZE
         for i in range(num_layers):
-            w = np.asarray(need(f"layer{i}_weight"), np.float32)
-            b = np.asarray(need(f"layer{i}_bias"), np.float32)
+            w = numbers(f"layer{i}_weight").astype(np.float32)
+            b = numbers(f"layer{i}_bias").astype(np.float32)
             if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
                 raise PolicyFileError(f"{source}: layer {i} has weight {w.shape} and bias {b.shape}; "
                                       f"expected ({width}, k) and (k,)")
@@ -105,13 +121,19 @@ class Policy:
             width = w.shape[1]
         if width != ACTION_SIZE:
             raise PolicyFileError(f"{source}: the last layer outputs {width} values, expected {ACTION_SIZE} actions")
-        obs_mean = np.asarray(need("obs_mean"), np.float32)
-        obs_std = np.asarray(need("obs_std"), np.float32)
+        extra = sorted(k for k in arrays if k.startswith("layer") and k.split("_")[0][5:].isdigit()
+                       and int(k.split("_")[0][5:]) >= num_layers)
+        if extra:
+            raise PolicyFileError(f"{source}: num_layers is {num_layers} but the file also holds {extra}")
+        obs_mean = numbers("obs_mean").astype(np.float32)
+        obs_std = numbers("obs_std").astype(np.float32)
         for key, arr in (("obs_mean", obs_mean), ("obs_std", obs_std)):
             if arr.shape != (OBS_SIZE,):
                 raise PolicyFileError(f"{source}: {key} has shape {arr.shape}, expected ({OBS_SIZE},)")
-        if not np.all(obs_std > 0):
-            raise PolicyFileError(f"{source}: obs_std must be positive")
+        if not np.all(np.isfinite(obs_mean)):
+            raise PolicyFileError(f"{source}: obs_mean holds non-finite values")
+        if not np.all((obs_std > 0) & np.isfinite(obs_std)):
+            raise PolicyFileError(f"{source}: obs_std must be positive and finite")
         for i, (w, b) in enumerate(zip(weights, biases)):
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
                 raise PolicyFileError(f"{source}: layer {i} holds non-finite values")
@@ -119,8 +141,8 @@ class Policy:
         if preset.dtype.kind != "U" or preset.shape != ():
             raise PolicyFileError(f"{source}: preset must be a string scalar, got dtype {preset.dtype}")
         metadata = {k: v.item() if v.shape == () else v for k, v in arrays.items() if k.startswith("meta_")}
-        return cls(tuple(weights), tuple(biases), obs_mean, obs_std, scalar("action_scale"), scalar("w_max"),
-                   scalar("u_hover"), str(preset), metadata)
+        return cls(tuple(weights), tuple(biases), obs_mean, obs_std, positive("action_scale"), positive("w_max"),
+                   positive("u_hover", below=1.0), str(preset), metadata)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic action tanh(mean) for obs of shape (22,) or (N, 22)."""

@@ -1,6 +1,6 @@
 """MuJoCo videos of recorded flights: `render_rollout`, `write_video`, `python -m quadjax.render`.
 
-    python -m quadjax.render --policy policies/paper_hover.npz --maneuver saddle --start 4 --end 24 \\
+    python -m quadjax.render --policy policies/tracking.npz --maneuver saddle --start 4 --end 24 \\
         --out docs/saddle.gif                       # the README's GIF
     python -m quadjax.render --policy baseline --maneuver circle_yz --wind 2 --out circle_yz.mp4
 

@@ -11,8 +11,9 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
 from flax import struct
+
+from quadjax._brax import Env, State
 
 __all__ = ["Rollout", "rollout", "zero_policy"]
 

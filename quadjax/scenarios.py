@@ -1,7 +1,7 @@
 """Robustness scenarios: `python -m quadjax.scenarios`.
 
     python -m quadjax.scenarios --policy robust=policies/robust.npz --policy paper_hover=policies/paper_hover.npz \\
-        --out eval/robust
+        --out eval/scenarios
     python -m quadjax.scenarios --policy policies/robust.npz --seeds 4 --duration 6 --scenarios rotors,upset
 
 Named groups of evaluation cases (`SCENARIOS`), flown by every given policy (through

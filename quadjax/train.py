@@ -31,7 +31,7 @@ from typing import Any
 
 import jax
 
-from quadjax.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
+from quadjax.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.export import export_policy
 
@@ -336,6 +336,10 @@ def _parse_value(field: dataclasses.Field, text: str) -> Any:
         if kind.startswith("tuple"):
             items = [x for x in text.replace(",", " ").split() if x]
             inner = float if "float" in kind else int if "int" in kind else str
+            if "..." not in kind and len(items) != kind.count(",") + 1:
+                print(f"error: --{field.name} expects {kind.count(',') + 1} comma-separated values ({kind}), "
+                      f"got {text!r}", file=sys.stderr)
+                raise SystemExit(2)
             return tuple(inner(x) for x in items)
         if kind.startswith("bool"):
             if text.lower() in ("1", "true", "yes", "on"):
@@ -349,7 +353,8 @@ def _parse_value(field: dataclasses.Field, text: str) -> Any:
             return float(text)
         return text
     except ValueError:
-        raise SystemExit(f"error: --{field.name} expects {kind}, got {text!r}") from None
+        print(f"error: --{field.name} expects {kind}, got {text!r}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -362,10 +367,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint")
     parser.add_argument("--run_dir", help="directory for this run (default: runs/NAME-seedS-TIME)")
     parser.add_argument("--no_progress", action="store_true", help="no progress bar")
+    default = load_preset(DEFAULT_PRESET)
     for field in dataclasses.fields(TrainConfig):
         doc = (TrainConfig.__dataclass_fields__[field.name].metadata.get("doc")
                or _FIELD_DOCS.get(field.name, ""))
-        parser.add_argument(f"--{field.name}", metavar=field.name.upper(), help=f"{doc} (default from preset)")
+        value = getattr(default, field.name)
+        shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
+        parser.add_argument(f"--{field.name}", metavar=field.name.upper(),
+                            help=f"{doc} ({DEFAULT_PRESET}: {shown}; another preset may set it)".replace("%", "%%"))
     return parser
 
 
@@ -401,7 +410,7 @@ def main(argv: list[str] | None = None) -> int:
             config = load_preset(args.preset).replace(**overrides)
             config.validate()
             run_dir = train(config, run_dir=args.run_dir, progress=not args.no_progress)
-    except (ValueError, TrainingDiverged) as err:
+    except (ValueError, TrainingDiverged, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"run directory: {run_dir}\npolicy: {run_dir / 'policy.npz'}")

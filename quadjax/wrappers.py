@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State, Wrapper
-from brax.envs.wrappers.training import VmapWrapper
+
+from quadjax._brax import Env, State, VmapWrapper, Wrapper
 
 __all__ = ["AutoResetWrapper", "VmapWrapper", "wrap_for_training"]
 

@@ -109,6 +109,13 @@ def _rewrite(src: Path, dst: Path, **changes):
     ({"obs_std": np.zeros(22, np.float32)}, "obs_std must be positive"),
     ({"preset": np.asarray(3)}, "preset"),
     ({"layer1_bias": np.full(32, np.nan, np.float32)}, "non-finite"),
+    ({"layer0_bias": np.asarray(["a"] * 32)}, "'layer0_bias' must hold numbers"),
+    ({"action_scale": np.asarray("0.15")}, "'action_scale' must hold numbers"),
+    ({"action_scale": np.asarray(-0.15)}, "'action_scale' must be positive"),
+    ({"w_max": np.asarray(np.nan)}, "'w_max' must be positive"),
+    ({"u_hover": np.asarray(2.0)}, "'u_hover' must be positive and below 1"),
+    ({"obs_mean": np.full(22, np.nan, np.float32)}, "obs_mean holds non-finite"),
+    ({"layer9_weight": np.zeros((4, 4), np.float32)}, "also holds"),
 ])
 def test_mismatched_files_raise_clear_errors(policy_file, tmp_path, changes, message):
     bad = _rewrite(policy_file, tmp_path / "bad.npz", **changes)
@@ -124,6 +131,15 @@ def test_truncated_and_missing_files(policy_file, tmp_path):
         Policy.load(truncated)
     with pytest.raises(PolicyFileError, match="not found"):
         Policy.load(tmp_path / "nope.npz")
+    npy = tmp_path / "array.npz"  # a .npy under a .npz name: np.load alone would return an array
+    with npy.open("wb") as f:
+        np.save(f, np.zeros(3))
+    with pytest.raises(PolicyFileError, match="not a zip archive"):
+        Policy.load(npy)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(PolicyFileError, match="not a zip archive"):
+        Policy.load(garbage)
 
 
 def test_loading_never_unpickles(tmp_path):

@@ -9,6 +9,8 @@ the 1000-step spin case is compared by its settled yaw rate (19.92 rad/s). The e
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -91,3 +93,16 @@ def test_reward_on_golden_states(name, golden):
     error = jnp.asarray(-states[1:, :3], jnp.float32)  # goal at the origin
     r = np.asarray(_reward_batch(error, jnp.asarray(u[1:], jnp.float32), jnp.asarray(u[:-1], jnp.float32)))
     np.testing.assert_allclose(r, case["reward"], rtol=1e-5, atol=1e-5)
+
+
+def test_the_projects_copies_of_the_shared_contract_agree_with_it():
+    """docs/SPEC.md and tests/data/golden are copies (a clone has no shared folder); where the
+    shared folder sits beside the checkout, they must be the same files."""
+    root = Path(__file__).resolve().parents[1]
+    shared = root.parent / "shared"
+    if not (shared / "SPEC.md").is_file():
+        pytest.skip(f"no shared contract at {shared} to compare the copies with")
+    assert (root / "docs" / "SPEC.md").read_bytes() == (shared / "SPEC.md").read_bytes(), \
+        "docs/SPEC.md differs from the shared SPEC.md: copy the shared one over it"
+    for path in sorted((shared / "golden").iterdir()):
+        assert (root / "tests" / "data" / "golden" / path.name).read_bytes() == path.read_bytes(), path.name

@@ -58,10 +58,37 @@ def test_cli_reports_unknown_preset_and_bad_values(capsys):
     assert "unknown preset 'nope'" in capsys.readouterr().err
     assert main(["--num_envs", "0"]) == 2
     assert "num_envs" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="num_envs expects"):
-        main(["--num_envs", "many"])
+    for args, message in ((["--num_envs", "many"], "--num_envs expects int"),
+                          (["--tilt_deg", "5"], "--tilt_deg expects 2 comma-separated values")):
+        with pytest.raises(SystemExit) as exit_info:
+            main(args)
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown TrainConfig field"):
         tiny_config(learning_rate=1.0)
+    with pytest.raises(ValueError, match="tilt_deg must be a .low, high. pair"):
+        tiny_config(tilt_deg=(5.0,)).validate()
+
+
+def test_cli_reports_a_bad_warm_start_or_resume(tmp_path, capsys):
+    assert main(["--init_from", str(tmp_path / "nowhere"), *TINY_ARGS]) == 2
+    assert "no checkpoint at" in capsys.readouterr().err
+    run = tmp_path / "run"
+    run.mkdir()
+    tiny_config().save(run / "config.json")
+    (run / "checkpoint.msgpack").write_bytes(np.random.default_rng(0).bytes(256))
+    assert main(["--resume", str(run), "--no_progress"]) == 2
+    assert "is corrupt or does not match" in capsys.readouterr().err
+
+
+def test_help_shows_the_default_presets_values(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(paper_hover: {load_preset('paper_hover').num_envs};" in text
+    # mujoco.mjx's notice that the optional Warp backend is missing must not open the output
+    out = subprocess.run([sys.executable, "-m", "quadjax.train", "--help"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and out.stdout.startswith("usage: python -m quadjax.train"), out.stdout[:200]
 
 
 def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
