@@ -265,6 +265,16 @@ def main(argv: list[str] | None = None) -> int:
         policy, source = load_policy(args.policy)
         name = Path(args.policy).stem if Path(args.policy).suffix else Path(args.policy).name
         out = Path(args.out) if args.out else Path("eval") / name
+        if out.exists() and not out.is_dir():  # found out before the suite runs, not after
+            raise EvalError(f"--out {out} is a file, not a directory")
+        if args.readme:
+            from quadjax.report import README_END, README_START
+
+            readme = Path(args.readme)
+            if not readme.is_file():
+                raise EvalError(f"--readme {readme}: no such file")
+            if README_START not in readme.read_text() or README_END not in readme.read_text():
+                raise EvalError(f"--readme {readme} has no {README_START} ... {README_END} region to rewrite")
         command = "python -m quadjax.eval " + " ".join(shlex.quote(a) for a in argv)
         t0 = time.perf_counter()
         results = run_suite(policy, policy_name="policy", seeds=args.seeds, duration_s=args.duration,
@@ -286,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
                 videos = write_videos(results, out, video_case, args.video_format)
             except RenderUnavailable as err:
                 print(f"warning: no video: {err}", file=sys.stderr)
-    except (EvalError, PolicyFileError) as err:
+    except (EvalError, PolicyFileError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(summary_table(results))

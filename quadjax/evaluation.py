@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Protocol
 
 import jax
@@ -64,10 +65,23 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
     """Simulate `seeds` runs of a SPEC maneuver (failure at t = 0, perturbed starts).
 
     `policy` maps raw observations (N, 22) to actions (N, 4); it is NumPy code
-    unless `jax_policy` is true, in which case it must be traceable `fn(obs, key)`."""
+    unless `jax_policy` is true, in which case it must be traceable `fn(obs, key)`.
+    `failed_rotor` 0: no rotor fails (a nominal flight). Metrics need `duration_s` > 5 s
+    (their window starts there); shorter flights serve videos and plots."""
     _check_maneuver(maneuver)
+    if not callable(policy):
+        raise TypeError(f"policy must be callable (a quadjax.inference.Policy, say), got {type(policy).__name__}"
+                        + (": load a file with Policy.load(path)" if isinstance(policy, (str, Path)) else ""))
+    if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
+        raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    if failed_rotor not in (0, 1, 2, 3, 4):
+        raise ValueError(f"failed_rotor must be 1..4 (or 0: no failure), got {failed_rotor!r}")
+    if not wind_level >= 0:
+        raise ValueError(f"wind_level must be >= 0 m/s, got {wind_level!r}")
     params = params or make_params("paper")
     steps = int(round(duration_s / params.dt))
+    if steps < 1:
+        raise ValueError(f"duration_s must be at least one control step ({float(params.dt):g} s), got {duration_s!r}")
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=(maneuver,),
                        wind_range=(wind_level, wind_level), episode_length=steps)
     env = QuadrotorEnv(config, params)
@@ -137,10 +151,13 @@ def maneuver_metrics(run: Rollout, maneuver: str = "hover", dt: float = 0.01) ->
     window = (rows >= first)[:, None] & active
     if last is not None:
         window &= (rows <= last)[:, None]
-    n = np.maximum(window.sum(axis=0), 1)
+    # A flight that ends before the window (t >= 5 s) without crashing has no metrics: NaN, never a
+    # perfect 0 (a crash's rmse counts as inf in `summarize_seeds` anyway).
+    unmeasured = ~window.any(axis=0) & ~crashed
+    n = np.where(unmeasured, np.nan, np.maximum(window.sum(axis=0), 1))
     err0 = np.where(window, np.nan_to_num(err), 0.0)
     rmse = np.sqrt((err0**2).sum(axis=0) / n)
-    max_err = err0.max(axis=0)
+    max_err = np.where(unmeasured, np.nan, err0.max(axis=0))
     yaw = np.where(window, np.abs(np.nan_to_num(np.asarray(run.yaw_rate))), 0.0).sum(axis=0) / n
     speed = horiz = None
     if maneuver == "land":
@@ -396,11 +413,14 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     compile_seconds = time.perf_counter() - t_compile
     acc, rows, failed = jax.device_get(compiled(*args))
     shape = (n_cases, seeds)
-    count = np.maximum(acc["count"], 1)
+    # A flight that ends before the window (t >= 5 s) without crashing has no metrics: NaN, never a
+    # perfect 0 (a crash's rmse counts as inf in `summarize_seeds` anyway).
+    unmeasured = (acc["count"] == 0) & (acc["crashed"] <= 0.5)
+    count = np.where(unmeasured, np.nan, np.maximum(acc["count"], 1))
     per_seed = {
         "crashed": (acc["crashed"] > 0.5).reshape(shape),
         "rmse": np.sqrt(acc["sq"] / count).reshape(shape),
-        "max_err": acc["max"].reshape(shape),
+        "max_err": np.where(unmeasured, np.nan, acc["max"]).reshape(shape),
         "yaw_rate": (acc["yaw"] / count).reshape(shape),
         "touchdown_speed": acc["vz"].reshape(shape),
         "touchdown_horizontal": acc["horiz"].reshape(shape),

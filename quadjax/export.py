@@ -49,6 +49,8 @@ def export_policy(path: str | Path, actor_params: Any, obs_mean: Any, obs_std: A
         arrays[f"layer{i}_bias"] = b.astype(np.float32)
     for key, value in (metadata or {}).items():
         arrays[f"meta_{key}"] = np.asarray(value)
+        if arrays[f"meta_{key}"].dtype.kind not in "biufU":  # an object array would need unpickling to read
+            raise ValueError(f"metadata {key!r} must be a number, a string or an array of them, got {value!r}")
     Policy.from_arrays(arrays, source=str(path))  # never write a file the reader would reject
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)

@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config, start, source = _start(args)
-        iterations = args.iterations or config.refine_iterations or 600
+        iterations = args.iterations if args.iterations is not None else (config.refine_iterations or 600)
         if iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {iterations}")
         if isinstance(start, Policy):

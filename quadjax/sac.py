@@ -127,7 +127,8 @@ def buffer_insert(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
     writes it in place."""
     capacity = buffer.data.reward.shape[0]
     n = batch.reward.shape[0]
-    chex.assert_equal(capacity % n, 0)
+    chex.assert_equal(capacity % n, 0, custom_message=f"a block of {n} transitions must divide the "
+                      f"replay capacity {capacity}")
     pos = buffer.insert_position
     data = jax.tree.map(lambda d, b: jax.lax.dynamic_update_slice_in_dim(d, b.astype(d.dtype), pos, axis=0),
                         buffer.data, batch)

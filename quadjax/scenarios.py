@@ -282,12 +282,17 @@ def main(argv: list[str] | None = None) -> int:
         scenario_cases(names)
         if args.seeds < 1:
             raise EvalError(f"--seeds must be >= 1, got {args.seeds}")
+        if Path(args.out).exists() and not Path(args.out).is_dir():  # found out before the flights, not after
+            raise EvalError(f"--out {args.out} is a file, not a directory")
         if not args.duration > 5.0:
             raise EvalError(f"--duration must be > 5 (s; rmse is taken over t >= 5 s), got {args.duration}")
         controllers = dict(_policy_factory(spec, args.preset) for spec in args.policy)
         if len(controllers) != len(args.policy):
             raise EvalError("two --policy entries have the same name; name them NAME=PATH")
         if not args.no_baseline:
+            if "baseline" in controllers:
+                raise EvalError("the name 'baseline' is the classical controller's; name the policy otherwise "
+                                "(NAME=PATH) or pass --no-baseline")
             controllers["baseline"] = _baseline_factory(args.preset)
         t0 = time.perf_counter()
         results = run_scenarios(controllers, names, seeds=args.seeds, duration_s=args.duration, seed=args.seed)
@@ -296,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         policy_names = list(controllers)
         reference = policy_names[1] if len(args.policy) > 1 else None
         path = write_scenario_report(results, args.out, policy_names[0], reference)
-    except (EvalError, PolicyFileError, ValueError) as err:
+    except (EvalError, PolicyFileError, ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for t in results["targets"]:

@@ -8,7 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from quadjax.evaluation import Case, maneuver_metrics, run_cases
+from quadjax.evaluation import Case, hover_check, maneuver_metrics, numpy_controller, run_cases, run_maneuver
 from quadjax.inference import Policy
 from quadjax.rollout import Rollout
 
@@ -146,6 +146,35 @@ def test_cli_errors(tmp_path, capsys):
     (tmp_path / "x.txt").write_text("hello")
     assert main(["--policy", str(tmp_path / "x.txt")]) == 2
     assert "expected an exported policy" in capsys.readouterr().err
+    # found before the suite runs, not after it
+    assert main(["--policy", str(SHIPPED), "--out", str(tmp_path / "x.txt")]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+    assert main(["--policy", str(SHIPPED), "--readme", str(tmp_path / "missing.md")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["--policy", str(SHIPPED), "--readme", str(tmp_path / "x.txt")]) == 2
+    assert "region to rewrite" in capsys.readouterr().err
+
+
+def test_run_maneuver_names_bad_arguments():
+    policy = Policy.load(SHIPPED)
+    for kwargs, message in ((dict(seeds=0), "seeds must be an integer >= 1"),
+                            (dict(seeds=1.5), "seeds must be an integer >= 1"),
+                            (dict(failed_rotor=5), "failed_rotor must be 1..4"),
+                            (dict(wind_level=-1.0), "wind_level must be >= 0"),
+                            (dict(duration_s=0.001), "duration_s must be at least one control step")):
+        with pytest.raises(ValueError, match=message):
+            run_maneuver(policy, "hover", **kwargs)
+    with pytest.raises(TypeError, match="Policy.load"):
+        run_maneuver(str(SHIPPED), "hover")
+
+
+def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
+    """rmse is taken over t >= 5 s: a 3 s flight must not report a perfect 0 (nor pass the hover check)."""
+    policy = Policy.load(SHIPPED)
+    check = hover_check(policy, seeds=2, duration_s=3.0)
+    assert np.isnan(check["rmse_worst"]) and np.isnan(check["max_err_worst"]) and not check["passed"]
+    run = run_cases(numpy_controller(policy), [Case("hover")], seeds=2, duration_s=3.0, record=0)
+    assert np.all(np.isnan(run.per_seed["rmse"])) and np.isnan(run.metrics[0]["rmse_worst"])
 
 
 def test_cli_end_to_end_with_readme(tmp_path, capsys):

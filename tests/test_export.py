@@ -142,13 +142,36 @@ def test_truncated_and_missing_files(policy_file, tmp_path):
         Policy.load(garbage)
 
 
-def test_loading_never_unpickles(tmp_path):
+class _LeavesAMark:
+    """Unpickling this object creates the file at `path`: proof that a loader unpickled."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.path),))
+
+
+def test_loading_never_unpickles(tmp_path, policy_file):
+    """A valid policy plus one pickled entry: loading must refuse it, and never run the pickle."""
+    mark = tmp_path / "unpickled"
+    with np.load(policy_file, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
     evil = tmp_path / "pickled.npz"
-    np.savez(evil, format_version=np.array([object()], dtype=object))
+    np.savez(evil, **{**arrays, "meta_note": np.array([_LeavesAMark(mark)], dtype=object)})
     with zipfile.ZipFile(evil) as z:
-        assert z.namelist()
-    with pytest.raises(PolicyFileError):
+        assert "meta_note.npy" in z.namelist()
+    with pytest.raises(PolicyFileError, match="allow_pickle|Object arrays"):
         Policy.load(evil)
+    assert not mark.exists()
+
+
+def test_export_refuses_metadata_a_reader_would_have_to_unpickle(tmp_path, actor_and_params):
+    _, params = actor_and_params
+    with pytest.raises(ValueError, match="metadata 'init_from' must be a number, a string"):
+        export_policy(tmp_path / "p.npz", params, np.zeros(22), np.ones(22), action_scale=0.15, w_max=900.0,
+                      u_hover=0.58, preset="paper", metadata={"init_from": None})
+    assert not (tmp_path / "p.npz").exists()
 
 
 def test_bad_observation_shape(policy_file):

@@ -40,14 +40,13 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco  # a core dependency: a broken install must fail here, not skip the cross-check
 import numpy as np
 import pytest
 
-mujoco = pytest.importorskip("mujoco")
-
-from quadjax import dynamics as dyn  # noqa: E402
-from quadjax import mjcf  # noqa: E402
-from quadjax.params import QuadParams, make_params  # noqa: E402
+from quadjax import dynamics as dyn
+from quadjax import mjcf
+from quadjax.params import QuadParams, make_params
 
 NUM_STEPS = 200  # 2 s at dt = 0.01 s
 

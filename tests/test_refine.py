@@ -12,7 +12,7 @@ from test_train import tiny_config
 from quadjax.config import load_preset
 from quadjax.inference import Policy
 from quadjax.refine import actor_params_from_policy, main, make_refiner
-from quadjax.train import TrainingDiverged, refine_run, train
+from quadjax.train import TrainingDiverged, _is_better, refine_run, train
 from quadjax.trainer import deterministic_action, make_trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,7 +162,10 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
     assert all(r["eval_rmse_worst"] != "" for r in rows)
     assert all(np.isfinite(float(r["loss"])) and float(r["pwm_change"]) > 0 for r in rows[1:])
     refined = Policy.load(run / "refined_policy.npz")
-    assert int(refined.metadata["meta_refine_iterations"]) in (0, 2, 4)
+    best = None  # the evaluated row the refinement must have kept, by the trainer's own ranking
+    for row in rows:
+        best = row if _is_better(row, best) else best
+    assert int(refined.metadata["meta_refine_iterations"]) == int(best["iteration"])
     assert [w.shape for w in refined.weights] == [w.shape for w in Policy.load(run / "policy.npz").weights]
     last = Policy.load(run / "refine_last_policy.npz")
     assert int(last.metadata["meta_refine_iterations"]) == 4
@@ -197,3 +200,5 @@ def test_refine_cli_names_bad_inputs(tmp_path, capsys):
     assert "not a training run" in capsys.readouterr().err
     assert main(["--policy", str(tmp_path / "missing.npz"), "--preset", "paper_hover"]) == 2
     assert "missing.npz" in capsys.readouterr().err
+    assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--iterations", "0"]) == 2
+    assert "--iterations must be >= 1, got 0" in capsys.readouterr().err

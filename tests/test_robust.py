@@ -309,6 +309,9 @@ def test_scenarios_cli_plumbing(tmp_path, capsys):
     assert "hover_rotor3_upset" in report and "no crash in upset recovery" in report
     assert main(["--policy", str(SHIPPED), "--scenarios", "loops"]) == 2
     assert "unknown scenario" in capsys.readouterr().err
+    # a policy named "baseline" would silently be replaced by the classical controller
+    assert main(["--policy", f"baseline={SHIPPED}", "--out", str(tmp_path / "b")]) == 2
+    assert "the name 'baseline' is the classical controller's" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("rotor", [2, 3, 4])

@@ -105,5 +105,5 @@ def test_buffer_samples_only_filled_part():
 
 def test_buffer_rejects_block_that_does_not_divide_capacity():
     buf = sac.buffer_init(capacity=7, obs_size=2, action_size=1)
-    with pytest.raises(AssertionError):
+    with pytest.raises(AssertionError, match="a block of 2 transitions must divide the replay capacity 7"):
         sac.buffer_insert(buf, _block(0, 2))
