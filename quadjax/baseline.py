@@ -436,6 +436,8 @@ class BaselineController:
         }
 
     def init(self, num: int) -> RelaxedHoverState:
+        """Memory of `num` vehicles at the failure: its motor model at hover speed (failed rotor at 0),
+        integrators and error history at zero, not yet started."""
         w = np.broadcast_to(self.hover_speed * self.alive, (num, 4))
         z = jnp.zeros((num, 3), jnp.float32)
         return RelaxedHoverState(rotor_speed=jnp.asarray(w, jnp.float32), rotor_accel=jnp.zeros((num, 4), jnp.float32),

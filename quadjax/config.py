@@ -218,14 +218,17 @@ class TrainConfig:
     # -- derived ----------------------------------------------------------------
     @property
     def num_chunks(self) -> int:
+        """Jitted chunks in the run (total_steps rounded up to whole chunks)."""
         return math.ceil(self.total_steps / self.chunk_steps)
 
     @property
     def resolved_target_entropy(self) -> float:
+        """SAC's entropy target: the field, or -4 (minus the action size) when None."""
         return -4.0 if self.target_entropy is None else float(self.target_entropy)
 
     @property
     def resolved_crash_penalty_steps(self) -> int:
+        """Steps charged on a crash: the field, or ceil(1 / (1 - gamma)) when None."""
         if self.crash_penalty_steps is not None:
             return self.crash_penalty_steps
         return math.ceil(1.0 / (1.0 - self.gamma))
@@ -338,17 +341,21 @@ class TrainConfig:
         return self
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field, as JSON-ready values (config.json)."""
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        """The config with these fields set on the defaults (unknown names are an error)."""
         return cls().replace(**values)
 
     def save(self, path: str | Path) -> None:
+        """Write the config as JSON (a run's config.json)."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
+        """Read a config written by `save`."""
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 

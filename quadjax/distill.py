@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -80,6 +81,8 @@ class DistillConfig:
 
 @struct.dataclass
 class DistillState:
+    """What one distillation chunk carries to the next: the student, its optimiser, the flights."""
+
     student: Any
     opt_state: Any
     env_state: Any
@@ -103,7 +106,9 @@ def _as_controller(teacher: Any) -> Any:
     return jax_controller(lambda obs, key: jax.vmap(teacher)(obs))
 
 
-def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv, teacher, obs_mean, obs_std):
+def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv,
+                   teacher: Callable[[jax.Array], jax.Array], obs_mean: jax.Array,
+                   obs_std: jax.Array) -> tuple[Any, Callable, Callable]:
     """(student actor module, init(key) -> DistillState, chunk(state) -> (state, metrics)), jitted.
 
     `teacher` is the rotor-1 teacher: a policy `teacher(obs) -> action` on the raw observation

@@ -196,6 +196,7 @@ def _baseline_config(failed_rotor: int):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `python -m quadjax.eval` command line."""
     parser = argparse.ArgumentParser(prog="python -m quadjax.eval", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split("\n\n", 1)[1])
@@ -238,6 +239,7 @@ def write_videos(results: dict, out: Path, case: str, fmt: str = "gif") -> list[
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `python -m quadjax.eval`; returns the exit status (2: a bad argument or input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:

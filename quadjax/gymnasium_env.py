@@ -56,6 +56,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from quadjax._brax import State
 from quadjax.env import ACTION_SIZE, OBSERVATION_SIZE, EnvConfig, QuadrotorEnv
 from quadjax.params import QuadParams
 
@@ -209,14 +210,15 @@ class QuadrotorGymEnv(gymnasium.Env):
 
         return packer, jax.jit(reset), jax.jit(step)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode (new failure draw, perturbation, goal and wind); `options` is unused."""
         super().reset(seed=seed)
         self._state, row = self._reset_fn(_key_from(self.np_random))
         row = np.asarray(row)
         return row[_OBS].copy(), self._info(row)
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One 0.01 s control step; obs and reward from the new state (SPEC section 4)."""
         if self._state is None:
             raise RuntimeError("call reset() before step()")
@@ -230,7 +232,7 @@ class QuadrotorGymEnv(gymnasium.Env):
         return {"distance": float(row[_DISTANCE]), "failed_rotor": int(row[_FAILED]), "time": float(row[_TIME])}
 
     @property
-    def state(self):
+    def state(self) -> State | None:
         """The current Brax `State` of the underlying `QuadrotorEnv` (JAX arrays), or None before reset."""
         return None if self._state is None else self._packer.unpack(self._state)
 
@@ -346,7 +348,8 @@ class QuadrotorVectorEnv(VectorEnv):
         self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
         return np.stack([_key_from(seeding.np_random(s)[0]) for s in seeds])
 
-    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every env, or those of `options["reset_mask"]` (a (num_envs,) bool array)."""
         mask = None if options is None else options.get("reset_mask")
         if mask is not None:
@@ -367,7 +370,7 @@ class QuadrotorVectorEnv(VectorEnv):
         self._autoreset = self._autoreset & ~mask
         return rows[:, _OBS].copy(), self._infos(rows)
 
-    def step(self, actions):
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every env (see the autoreset modes in the module docstring)."""
         if self._state is None:
             raise RuntimeError("call reset() before step()")
@@ -399,12 +402,12 @@ class QuadrotorVectorEnv(VectorEnv):
                 "time": rows[:, _TIME].copy(), "_time": np.ones(n, bool)}
 
     @property
-    def state(self):
+    def state(self) -> State | None:
         """The current batched Brax `State` (JAX arrays, leading axis num_envs), or None before reset."""
         return None if self._state is None else self._packer.unpack(self._state)
 
 
-def make_vector_env(num_envs: int = 1, **kwargs) -> QuadrotorVectorEnv:
+def make_vector_env(num_envs: int = 1, **kwargs: Any) -> QuadrotorVectorEnv:
     """`gymnasium.make_vec(ENV_ID, num_envs, vectorization_mode="vector_entry_point")` without the registry."""
     kwargs.pop("vectorization_mode", None)
     return QuadrotorVectorEnv(num_envs, **kwargs)

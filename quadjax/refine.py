@@ -58,6 +58,7 @@ __all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_param
 
 @struct.dataclass
 class RefineState:
+    """What one refinement chunk carries to the next: the actor, its optimiser and the flights."""
     actor: Any
     """Actor parameters (flax `sac.Actor`), the policy being refined."""
     opt_state: Any

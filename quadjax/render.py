@@ -40,9 +40,12 @@ import subprocess
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from quadjax.rollout import Rollout
 
 __all__ = ["RenderUnavailable", "VideoConfig", "render_frames", "render_rollout", "write_video", "simulate",
            "gl_backend", "main"]
@@ -407,7 +410,7 @@ def render_rollout(run: Any, path: str | Path, config: VideoConfig = VideoConfig
 
 
 def simulate(controller: Any, maneuver: str = "saddle", *, wind_level: float = 0.0, duration_s: float = 40.0,
-             seed: int = 0, preset: str = "paper", failed_rotor: int = 1):
+             seed: int = 0, preset: str = "paper", failed_rotor: int = 1) -> Rollout:
     """One SPEC section 5 flight (seed 0 of `quadjax.evaluation.run_cases`, the first seed of the
     evaluation report) as a one-vehicle `Rollout`. `controller`: a NumPy policy (obs (N, 22) ->
     action (N, 4), e.g. `quadjax.inference.Policy`), a `quadjax.evaluation.Controller`, or
@@ -429,6 +432,7 @@ def simulate(controller: Any, maneuver: str = "saddle", *, wind_level: float = 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `python -m quadjax.render` command line."""
     parser = argparse.ArgumentParser(prog="python -m quadjax.render", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split("\n\n", 1)[1])
@@ -450,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `python -m quadjax.render`; returns the exit status (2: a bad argument or input)."""
     args = build_parser().parse_args(argv)
     from quadjax.eval import EvalError, load_policy
     from quadjax.inference import PolicyFileError

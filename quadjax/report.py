@@ -91,6 +91,7 @@ def _sweep_rows(results: dict, axis: str) -> dict[str, list[tuple[float, dict]]]
 
 
 def sweep_table(results: dict) -> str:
+    """Markdown table of the wind and parameter sweep: success and mean rmse per controller."""
     names = list(results["controllers"])
     head = "| varied | value | " + " | ".join(f"{n} success | {n} rmse mean (m)" for n in names) + " |"
     lines = [head, "|---|---|" + "---|---|" * len(names)]

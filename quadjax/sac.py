@@ -15,6 +15,7 @@ Algorithms and Applications", arXiv:1812.05905).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import chex
 import distrax
@@ -167,6 +168,6 @@ def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float)
     return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
 
 
-def polyak_update(target, online, tau: float):
+def polyak_update(target: Any, online: Any, tau: float) -> Any:
     """theta' <- (1 - tau) theta' + tau theta, leaf by leaf."""
     return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)

@@ -255,6 +255,7 @@ def _baseline_factory(preset: str) -> ControllerFactory:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `python -m quadjax.scenarios` command line."""
     parser = argparse.ArgumentParser(prog="python -m quadjax.scenarios", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split("\n\n", 1)[1])
@@ -272,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `python -m quadjax.scenarios`; returns the exit status (2: a bad argument or input)."""
     from quadjax.eval import EvalError
     from quadjax.inference import PolicyFileError
 

@@ -17,6 +17,8 @@ rotor 1, composed with these maps, flies any failed rotor exactly as well
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -67,7 +69,9 @@ def state_to_rotor1(state: dynamics.QuadState, failed_rotor: int) -> dynamics.Qu
                          rotor_speed=state.rotor_speed[perm], rotor_accel=state.rotor_accel[perm])
 
 
-def rotor1_policy_for_all(policy, failed_rotor_of=None):
+def rotor1_policy_for_all(policy: Callable[[jax.Array], jax.Array],
+                          failed_rotor_of: Callable[[jax.Array], jax.Array] | None = None
+                          ) -> Callable[[jax.Array], jax.Array]:
     """A policy for any failed rotor from a policy `fn(obs) -> action` made for rotor 1
     (one vehicle, traceable). The failed rotor is read from the observation (the one PWM
     that is exactly 0) unless `failed_rotor_of(obs)` says otherwise."""

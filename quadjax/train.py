@@ -27,13 +27,16 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 
 from quadjax.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.export import export_policy
+
+if TYPE_CHECKING:
+    from quadjax.trainer import Trainer
 
 __all__ = ["train", "main", "TrainingDiverged", "METRIC_FIELDS"]
 
@@ -253,7 +256,7 @@ def _best_actor(run_dir: Path, trainer, state) -> Any:
     return serialization.from_state_dict(template, saved[field])
 
 
-def refine_run(trainer, run_dir: Path, actor_params: Any, progress: bool = True,
+def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                iterations: int | None = None, metadata: dict | None = None) -> Path:
     """Refine `actor_params` through the simulator (`quadjax.refine`), evaluating every
     `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
@@ -358,6 +361,7 @@ def _parse_value(field: dataclasses.Field, text: str) -> Any:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `python -m quadjax.train` command line."""
     parser = argparse.ArgumentParser(
         prog="python -m quadjax.train", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -397,6 +401,7 @@ _FIELD_DOCS = _field_docs()
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run `python -m quadjax.train`; returns the exit status (2: a bad argument or input)."""
     args = build_parser().parse_args(argv)
     fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
     overrides = {name: _parse_value(fields[name], value) for name, value in vars(args).items()

@@ -77,6 +77,7 @@ class Local:
 
 @struct.dataclass
 class TrainState:
+    """The whole SAC state between chunks: `replicated` on every device, `local` sharded over them."""
     replicated: Replicated
     local: Local
 
@@ -123,6 +124,7 @@ class Trainer:
 
     @property
     def num_devices(self) -> int:
+        """Devices the batch is sharded over."""
         return self.mesh.devices.size
 
     @staticmethod

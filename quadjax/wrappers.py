@@ -9,6 +9,8 @@ with a new key instead, and keeps the observation the episode ended on in
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 
@@ -28,12 +30,14 @@ class AutoResetWrapper(Wrapper):
     """
 
     def reset(self, rng: jax.Array) -> State:
+        """Reset, with the auto-reset's bookkeeping (`final_obs`, `steps`) started."""
         state = self.env.reset(rng)
         state.info["final_obs"] = state.obs
         state.info["steps"] = jnp.zeros((), jnp.float32)
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
+        """Step; where an episode ended, continue from a freshly drawn reset."""
         state = self.env.step(state, action)
         key_reset, key_next = jax.random.split(state.info["rng"])
         fresh = self.reset(key_reset)
@@ -62,7 +66,7 @@ class AutoResetWrapper(Wrapper):
 
 
 def wrap_for_training(env: Env, episode_length: int | None = None, action_repeat: int = 1,
-                      randomization_fn=None) -> Env:
+                      randomization_fn: Callable | None = None) -> Env:
     """Vmapped, fresh-auto-resetting env; a drop-in for Brax's `envs.training.wrap`.
 
     The quadrotor env keeps its own episode length (`EnvConfig.episode_length`);
