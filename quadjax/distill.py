@@ -214,7 +214,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         task = load_preset(args.preset)
-        widths = tuple(int(w) for w in args.student_hidden.split(",") if w.strip())
+        try:
+            widths = tuple(int(w) for w in args.student_hidden.split(",") if w.strip())
+        except ValueError:
+            raise ValueError(f"--student_hidden must be comma-separated layer widths, e.g. 128,128; "
+                             f"got {args.student_hidden!r}") from None
         config = DistillConfig(iterations=args.iterations, student_hidden=widths, seed=args.seed,
                                beta_iterations=args.beta_iterations, lr=args.lr)
         params = make_params(task.param_preset)
@@ -225,7 +229,11 @@ def main(argv: list[str] | None = None) -> int:
             teacher = BaselineController(params, BaselineConfig(failed_rotor=1))
         else:
             # The teacher runs on its own networks and scaling; the student uses the task's scaling.
-            teacher = policy_action_fn(Policy.load(args.teacher))
+            policy = Policy.load(args.teacher)
+            if policy.preset != task.param_preset:
+                raise ValueError(f"the teacher {args.teacher} was trained on parameter preset {policy.preset!r}, "
+                                 f"the task ({args.preset}) flies {task.param_preset!r}")
+            teacher = policy_action_fn(policy)
 
         student_task = task.replace(actor_hidden=widths)
         trainer = make_trainer(student_task)

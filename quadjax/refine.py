@@ -317,7 +317,10 @@ def main(argv: list[str] | None = None) -> int:
                     raise ValueError(f"the policy's {name} differs from the task config's observation scaling")
             actor = actor_params_from_policy(start, config.init_log_std)
         else:
-            saved = serialization.msgpack_restore(Path(start).read_bytes())["state"]["replicated"]
+            try:
+                saved = serialization.msgpack_restore(Path(start).read_bytes())["state"]["replicated"]
+            except Exception as err:  # noqa: BLE001 - msgpack raises many types for a bad file
+                raise ValueError(f"{start} is not a readable quadjax checkpoint or networks file: {err}") from err
             actor = jax.tree.map(jnp.asarray, saved["actor_average"] if "actor_average" in saved else saved["actor"])
         if args.out:
             out = Path(args.out)

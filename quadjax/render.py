@@ -448,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--size", default="320x240", help="WIDTHxHEIGHT (default 320x240)")
     parser.add_argument("--camera", default="overview", choices=("overview", "chase"))
     parser.add_argument("--preset", default="paper", help="parameter preset (default paper)")
-    parser.add_argument("--failed-rotor", type=int, default=1)
+    parser.add_argument("--failed-rotor", type=int, default=1, help="rotor 1..4 that fails at t = 0 (0: none)")
     parser.add_argument("--out", required=True, help="output file, .gif or .mp4")
     return parser
 
@@ -467,6 +467,10 @@ def main(argv: list[str] | None = None) -> int:
             width, height = (int(v) for v in args.size.lower().split("x"))
         except ValueError as err:
             raise ValueError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from err
+        if args.failed_rotor not in (0, 1, 2, 3, 4):
+            raise ValueError(f"--failed-rotor must be 1..4 (or 0: no failure), got {args.failed_rotor}")
+        if args.duration is not None and not args.duration > 0:
+            raise ValueError(f"--duration must be > 0 (s), got {args.duration}")
         if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
             raise ValueError(f"--out must end in .gif or .mp4, got {args.out}")
         config = VideoConfig(width=width, height=height, fps=args.fps, start=args.start, end=args.end,
@@ -476,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
         controller = "baseline" if args.policy == "baseline" else load_policy(args.policy)[0]
         config = dataclasses.replace(config, label=f"{name}: {args.maneuver}"
                                      + (f", wind {args.wind:g} m/s" if args.wind else "")
-                                     + f", rotor {args.failed_rotor} failed")
+                                     + (f", rotor {args.failed_rotor} failed" if args.failed_rotor
+                                        else ", no rotor failed"))
         run = simulate(controller, args.maneuver, wind_level=args.wind, duration_s=duration, seed=args.seed,
                        preset=args.preset, failed_rotor=args.failed_rotor)
         path = render_rollout(run, args.out, config)

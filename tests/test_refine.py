@@ -200,5 +200,8 @@ def test_refine_cli_names_bad_inputs(tmp_path, capsys):
     assert "not a training run" in capsys.readouterr().err
     assert main(["--policy", str(tmp_path / "missing.npz"), "--preset", "paper_hover"]) == 2
     assert "missing.npz" in capsys.readouterr().err
+    (tmp_path / "garbage.msgpack").write_bytes(np.random.default_rng(0).bytes(64))
+    assert main(["--policy", str(tmp_path / "garbage.msgpack"), "--preset", "paper_hover"]) == 2
+    assert "garbage.msgpack is not a readable quadjax checkpoint" in capsys.readouterr().err
     assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--iterations", "0"]) == 2
     assert "--iterations must be >= 1, got 0" in capsys.readouterr().err

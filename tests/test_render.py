@@ -157,6 +157,14 @@ def test_bad_requests():
         render.render_frames(no_quat, render.VideoConfig(**SMALL))
 
 
+def test_cli_names_a_bad_rotor_or_duration(tmp_path, capsys):
+    out = str(tmp_path / "v.gif")
+    assert render.main(["--policy", "baseline", "--failed-rotor", "5", "--out", out]) == 2
+    assert "--failed-rotor must be 1..4" in capsys.readouterr().err
+    assert render.main(["--policy", "baseline", "--duration", "-1", "--out", out]) == 2
+    assert "--duration must be > 0" in capsys.readouterr().err
+
+
 EVAL_TINY = ["--policy", str(POLICY), "--seeds", "1", "--duration", "0.6", "--no-sweep", "--maneuvers", "saddle",
              "--wind", "0", "--no-baseline", "--video"]
 

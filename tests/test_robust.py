@@ -437,3 +437,18 @@ def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle()
     assert [m["crashes"] for m in run.metrics] == [0] * len(cases), [c.label for c in run.cases]
     assert max(m["rmse_worst"] for m in run.metrics[:4]) < 0.15
     assert max(m["rmse_worst"] for m in run.metrics[5:]) <= 0.1, [m["rmse_worst"] for m in run.metrics[5:]]
+
+
+def test_distill_cli_names_bad_inputs(tmp_path, capsys):
+    from quadjax.distill import main as distill_main
+
+    common = ["--preset", "robust", "--out", str(tmp_path / "out")]
+    assert distill_main(["--teacher", "baseline", "--student_hidden", "wide", *common]) == 2
+    assert "--student_hidden must be comma-separated layer widths" in capsys.readouterr().err
+    with np.load(SHIPPED, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    strict = tmp_path / "strict.npz"
+    np.savez(strict, **{**arrays, "preset": np.asarray("paper_strict")})
+    assert distill_main(["--teacher", str(strict), *common]) == 2
+    assert "trained on parameter preset 'paper_strict'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
