@@ -270,13 +270,9 @@ def main(argv: list[str] | None = None) -> int:
         if out.exists() and not out.is_dir():  # found out before the suite runs, not after
             raise EvalError(f"--out {out} is a file, not a directory")
         if args.readme:
-            from quadjax.report import README_END, README_START
+            from quadjax.report import readme_text
 
-            readme = Path(args.readme)
-            if not readme.is_file():
-                raise EvalError(f"--readme {readme}: no such file")
-            if README_START not in readme.read_text() or README_END not in readme.read_text():
-                raise EvalError(f"--readme {readme} has no {README_START} ... {README_END} region to rewrite")
+            readme_text(args.readme)  # a missing file or region is found before the suite runs, not after
         command = "python -m quadjax.eval " + " ".join(shlex.quote(a) for a in argv)
         t0 = time.perf_counter()
         results = run_suite(policy, policy_name="policy", seeds=args.seeds, duration_s=args.duration,

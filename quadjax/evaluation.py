@@ -96,6 +96,13 @@ def _window_bounds(maneuver: str, dt: float) -> tuple[int, int | None]:
     return first, last
 
 
+def _window_rows(rows: np.ndarray, crashed: np.ndarray) -> np.ndarray:
+    """Each seed's rows in the metric window, as the divisor of its means: NaN for a flight that
+    ended before the window (t >= 5 s) without crashing, which has no metrics (never a perfect 0);
+    at least 1 otherwise (a crash's rmse counts as inf in `summarize_seeds` anyway)."""
+    return np.where((rows == 0) & ~crashed, np.nan, np.maximum(rows, 1))
+
+
 def summarize_seeds(maneuver: str, crashed: np.ndarray, rmse: np.ndarray, max_err: np.ndarray, yaw: np.ndarray,
                     touchdown_speed: np.ndarray | None = None,
                     touchdown_horizontal: np.ndarray | None = None) -> dict[str, Any]:
@@ -151,13 +158,10 @@ def maneuver_metrics(run: Rollout, maneuver: str = "hover", dt: float = 0.01) ->
     window = (rows >= first)[:, None] & active
     if last is not None:
         window &= (rows <= last)[:, None]
-    # A flight that ends before the window (t >= 5 s) without crashing has no metrics: NaN, never a
-    # perfect 0 (a crash's rmse counts as inf in `summarize_seeds` anyway).
-    unmeasured = ~window.any(axis=0) & ~crashed
-    n = np.where(unmeasured, np.nan, np.maximum(window.sum(axis=0), 1))
+    n = _window_rows(window.sum(axis=0), crashed)
     err0 = np.where(window, np.nan_to_num(err), 0.0)
     rmse = np.sqrt((err0**2).sum(axis=0) / n)
-    max_err = np.where(unmeasured, np.nan, err0.max(axis=0))
+    max_err = np.where(np.isnan(n), np.nan, err0.max(axis=0))
     yaw = np.where(window, np.abs(np.nan_to_num(np.asarray(run.yaw_rate))), 0.0).sum(axis=0) / n
     speed = horiz = None
     if maneuver == "land":
@@ -413,14 +417,11 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     compile_seconds = time.perf_counter() - t_compile
     acc, rows, failed = jax.device_get(compiled(*args))
     shape = (n_cases, seeds)
-    # A flight that ends before the window (t >= 5 s) without crashing has no metrics: NaN, never a
-    # perfect 0 (a crash's rmse counts as inf in `summarize_seeds` anyway).
-    unmeasured = (acc["count"] == 0) & (acc["crashed"] <= 0.5)
-    count = np.where(unmeasured, np.nan, np.maximum(acc["count"], 1))
+    count = _window_rows(acc["count"], acc["crashed"] > 0.5)
     per_seed = {
         "crashed": (acc["crashed"] > 0.5).reshape(shape),
         "rmse": np.sqrt(acc["sq"] / count).reshape(shape),
-        "max_err": np.where(unmeasured, np.nan, acc["max"]).reshape(shape),
+        "max_err": np.where(np.isnan(count), np.nan, acc["max"]).reshape(shape),
         "yaw_rate": (acc["yaw"] / count).reshape(shape),
         "touchdown_speed": acc["vz"].reshape(shape),
         "touchdown_horizontal": acc["horiz"].reshape(shape),

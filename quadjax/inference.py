@@ -15,6 +15,7 @@ This module must not import JAX (a test imports it where JAX cannot load).
 
 from __future__ import annotations
 
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,8 +122,8 @@ class Policy:
             width = w.shape[1]
         if width != ACTION_SIZE:
             raise PolicyFileError(f"{source}: the last layer outputs {width} values, expected {ACTION_SIZE} actions")
-        extra = sorted(k for k in arrays if k.startswith("layer") and k.split("_")[0][5:].isdigit()
-                       and int(k.split("_")[0][5:]) >= num_layers)
+        expected = {f"layer{i}_{part}" for i in range(num_layers) for part in ("weight", "bias")}
+        extra = sorted(k for k in arrays if re.fullmatch(r"layer\d+_(weight|bias)", k) and k not in expected)
         if extra:
             raise PolicyFileError(f"{source}: num_layers is {num_layers} but the file also holds {extra}")
         obs_mean = numbers("obs_mean").astype(np.float32)

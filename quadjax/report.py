@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["write_report", "update_readme", "summary_table", "README_START", "README_END", "fmt"]
+__all__ = ["write_report", "update_readme", "readme_text", "summary_table", "README_START", "README_END", "fmt"]
 
 README_START, README_END = "<!-- results:start -->", "<!-- results:end -->"
 SWEEP_AXES = (("wind_level", "wind level V (m/s)"), ("mass_scale", "mass scale"),
@@ -364,12 +364,21 @@ Figures, the robustness sweep and the baseline's design and limits: [`{rel}/repo
 """
 
 
-def update_readme(readme: str | Path, report_dir: str | Path) -> Path:
-    """Rewrite the README region between the results markers from the report's summary.json."""
+def readme_text(readme: str | Path) -> str:
+    """The README's text; ValueError if it is missing or has no results region to rewrite."""
     readme = Path(readme)
+    if not readme.is_file():
+        raise ValueError(f"README {readme}: no such file")
     text = readme.read_text()
     if README_START not in text or README_END not in text:
         raise ValueError(f"{readme} has no {README_START} ... {README_END} region to rewrite")
+    return text
+
+
+def update_readme(readme: str | Path, report_dir: str | Path) -> Path:
+    """Rewrite the README region between the results markers from the report's summary.json."""
+    readme = Path(readme)
+    text = readme_text(readme)
     body = readme_section(report_dir, readme.parent)
     pattern = re.compile(re.escape(README_START) + r".*?" + re.escape(README_END), re.S)
     readme.write_text(pattern.sub(lambda _: f"{README_START}\n{body.strip()}\n{README_END}", text, count=1))
