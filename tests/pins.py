@@ -1,0 +1,72 @@
+"""Fixed-seed figures that a change of layout must leave bit for bit unchanged.
+
+`python tests/pins.py` recomputes them under the tests' XLA settings and rewrites
+tests/data/pins.json (`--default-xla`: under JAX's defaults, as a user's command runs);
+tests/test_pins.py recomputes the quick ones and compares. The figures are
+floats printed by repr, so "equal" means the same bits on this CPU."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+PINS = Path(__file__).parent / "data" / "pins.json"
+POLICIES = Path(__file__).resolve().parents[1] / "policies"
+SHIPPED = ("paper_hover", "tracking", "robust")
+SHORT_RUN = dict(num_envs=8, buffer_size=800, chunk_steps=20, updates_per_step=2, batch_size=16,
+                 learning_starts=10, total_steps=40, checkpoint_every=1, eval_every=1, eval_envs=2,
+                 actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False,
+                 eval_seconds=6.0, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
+                 refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5)
+"""A short SAC run with refinement, in the flat field names of the paper_hover preset."""
+HOVER_SEEDS = 4
+"""Seeds of the pinned hover checks (the full check flies 100; 4 keep the test short)."""
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if not _is_timing(k)} for row in csv.DictReader(f)]
+
+
+def _is_timing(column: str) -> bool:
+    """Wall-clock columns differ between runs; everything else is pinned."""
+    return "per_s" in column or "time" in column or "seconds" in column
+
+
+def short_run() -> dict:
+    """The metrics and refinement rows of the short run (timings left out)."""
+    from quadjax.config import load_preset
+    from quadjax.train import train
+
+    config = load_preset("paper_hover").replace(**SHORT_RUN)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = train(config, run_dir=Path(tmp) / "run", progress=False)
+        return {"metrics": _rows(run / "metrics.csv"), "refine": _rows(run / "refine.csv")}
+
+
+def hover_checks(seeds: int = HOVER_SEEDS) -> dict:
+    """`hover_check` of every shipped policy (rmse figures as repr strings)."""
+    from quadjax.evaluation import hover_check
+    from quadjax.inference import Policy
+
+    out = {}
+    for name in SHIPPED:
+        metrics = hover_check(Policy.load(POLICIES / f"{name}.npz"), seeds=seeds)
+        out[name] = {k: repr(v) for k, v in sorted(metrics.items())}
+    return out
+
+
+def compute() -> dict:
+    return {"short_run": short_run(), "hover_checks": hover_checks()}
+
+
+if __name__ == "__main__":
+    if "--default-xla" not in sys.argv:  # the tests' XLA settings (conftest.py), so the test compares like with like
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+    figures = compute()
+    PINS.write_text(json.dumps(figures, indent=1) + "\n")
+    print(f"wrote {PINS}", file=sys.stderr)
