@@ -1,7 +1,7 @@
 """Where does a policy stop flying the heavy, weak vehicles? A sweep toward mass x1.2, kT x0.8.
 
-    python benchmarks/corner_frontier.py --policy policies/robust.npz
-    python benchmarks/corner_frontier.py --policy policies/robust.npz --vehicle inertia=1.2,k_yaw=0.5
+    python experiments/robust/corner_frontier.py --policy policies/robust.npz
+    python experiments/robust/corner_frontier.py --policy policies/robust.npz --vehicle inertia=1.2,k_yaw=0.5
 
 The 16 corners of the robust box with mass x1.2 and kT x0.8 crash every seed of the scenario
 report's corners. This flies hover with rotor 1 failed (SPEC section 5 seeds, 40 s) on the
@@ -20,7 +20,7 @@ A second table flies the 64 corners of the box (as the scenario report does) and
 one's two-rotor hover PWM and three-rotor margin next to the policy's crashes and worst
 rmse, the tightest margin first. With --oracle it adds, for the corners that have no
 two-rotor hover, the relaxed-hover baseline designed on that true vehicle (an oracle no
-policy is: `ORACLE_CONFIG`, the design `benchmarks/recoverability.py` flies at such a
+policy is: `ORACLE_CONFIG`, the design `experiments/robust/recoverability.py` flies at such a
 corner; where its opposite ratio has no hover under w_max, a three-rotor design at the
 corner's own best ratio, the one of its three-rotor margin: `oracle_design`) on the same
 seeds, or why it has no design there. Writes both tables into RESULTS.md.
@@ -40,10 +40,10 @@ from _report import crashes_and_worst, machine_description, write_section  # noq
 from recoverability import parse_vehicle  # noqa: E402
 
 from quadjax.baseline import BaselineConfig, BaselineController, relaxed_hover_pwm, solve_equilibrium  # noqa: E402
-from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
-from quadjax.scenarios import SCENARIOS  # noqa: E402
+from quadjax.report.scenarios import SCENARIOS  # noqa: E402
+from quadjax.rollout.evaluation import Case, numpy_controller, run_cases  # noqa: E402
+from quadjax.sim.params import make_params  # noqa: E402
 
 STEPS = tuple(i / 10 for i in range(11))
 """Positions s along the line from nominal (0) to mass x1.2, kT x0.8 (1)."""
@@ -156,9 +156,9 @@ def main(argv: list[str] | None = None) -> None:
                     + (f" | {pwm[active][:, [1, 3]].mean():.3f} | {pwm[active][:, 2].mean():.3f} |"
                        if active.any() else " | - | - |"))
         print(rows[-1], flush=True)
-    command = "python benchmarks/corner_frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python experiments/robust/corner_frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])
     fixed = ", ".join(f"{k.removesuffix('_scale')} x{v:g}" for k, v in others.items()) or "nominal"
-    body = (f"## Toward mass x1.2, kT x0.8 (`benchmarks/corner_frontier.py`)\n\n`{command}`\n\n"
+    body = (f"## Toward mass x1.2, kT x0.8 (`experiments/robust/corner_frontier.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"`{args.policy}`, hover with rotor 1 failed, {args.seeds} seeds of 40 s per vehicle, mass x(1 + 0.2 s) "
             f"and kT x(1 - 0.2 s), other factors {fixed}. Two-rotor hover PWM: the neighbours' PWM in the relaxed "

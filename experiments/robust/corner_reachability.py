@@ -1,11 +1,11 @@
 """Can any controller hover the heavy, weak corners within 0.1 m? An oracle and a search.
 
-    python benchmarks/corner_reachability.py --k-yaw 2
-    python benchmarks/corner_reachability.py --k-yaw 0.5 --iterations 3000
+    python experiments/robust/corner_reachability.py --k-yaw 2
+    python experiments/robust/corner_reachability.py --k-yaw 0.5 --iterations 3000
 
 The issue's corners criterion asks for a worst-seed hover rmse <= 0.1 m at every corner of
 the robust box. No controller in the scenario report flies the 16 corners with mass x1.2 and
-kT x0.8 (the only ones with no two-rotor hover, `benchmarks/corner_frontier.py`). This asks
+kT x0.8 (the only ones with no two-rotor hover, `experiments/robust/corner_frontier.py`). This asks
 how close any flight of the simulator gets there, with everything a policy does not have:
 for each of those corners (those with the --k-yaw given), it designs the relaxed-hover
 baseline on the true vehicle (`corner_frontier.oracle_design`: `ORACLE_CONFIG`, spinning up on two rotors;
@@ -41,8 +41,8 @@ from _report import crashes_and_worst, machine_description, write_section  # noq
 from corner_frontier import margins, oracle_design  # noqa: E402
 from recoverability import CRASH_DISTANCE, make_search  # noqa: E402
 
-from quadjax.evaluation import Case, run_cases  # noqa: E402
-from quadjax.scenarios import SCENARIOS  # noqa: E402
+from quadjax.report.scenarios import SCENARIOS  # noqa: E402
+from quadjax.rollout.evaluation import Case, run_cases  # noqa: E402
 
 
 def heavy_weak_corners(k_yaw: float | None) -> list[Case]:
@@ -81,8 +81,10 @@ def main(argv: list[str] | None = None) -> None:
                         f"{r['flight_peak']:.2f} | {r['flight_at'][5.0]:.3f} | "
                         + (f"{r['flight_rmse']:.3f} |" if found else "none within 3 m |"))
             print(rows[-1], flush=True)
-    command = "python benchmarks/corner_reachability.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    body = (f"## Can the heavy, weak corners be hovered within 0.1 m? (`benchmarks/corner_reachability.py`)\n\n"
+    command = "python experiments/robust/corner_reachability.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    which = f", k_yaw x{args.k_yaw:g}" if args.k_yaw else ""
+    body = (f"## Can the heavy, weak corners be hovered within 0.1 m{which}? "
+            "(`experiments/robust/corner_reachability.py`)\n\n"
             f"`{command}`\n\nMachine: {machine_description()}\n\n"
             "Hover, rotor 1 failed, SPEC section 5 seeds, at the corners with mass x1.2 and kT x0.8"
             + (f" and k_yaw x{args.k_yaw:g}" if args.k_yaw else "") + ". Oracle: the relaxed-hover baseline designed "

@@ -1,20 +1,20 @@
 """Could any action sequence have saved a crashed flight? A search through the simulator.
 
-    python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset
-    python benchmarks/recoverability.py --policy policies/any_rotor_hover.npz --rotor 3 --start upset --only 66
-    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 28,42 --rotor 1 --start spec \\
-        --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 1 2 \\
+    python experiments/robust/recoverability.py --policy policies/robust.npz --rotor 3 --start upset
+    python experiments/robust/recoverability.py --policy policies/any_rotor_hover.npz --rotor 3 --start upset --only 66
+    python experiments/robust/recoverability.py --baseline --opposite-ratio 0.2 --schedule 28,42 --rotor 1 \\
+        --start spec --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 1 2 \\
         --horizon 400 --tail 600 --iterations 800 --lr 0.01
-    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
-        --max-tilt 6 --rotor 1 --start spec \\
+    python experiments/robust/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 \\
+        --two-rotor-below 12 --max-tilt 6 --rotor 1 --start spec \\
         --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only
-    python benchmarks/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 --two-rotor-below 12 \\
-        --max-tilt 6 --rotor 1 --start spec \\
+    python experiments/robust/recoverability.py --baseline --opposite-ratio 0.2 --schedule 8,10,28,42 \\
+        --two-rotor-below 12 --max-tilt 6 --rotor 1 --start spec \\
         --vehicle mass=1.2,inertia=1.2,k_thrust=0.8,k_torque=1.2,motor_tau=0.7,k_yaw=0.5 --only 0 \\
         --horizon 700 --tail 800 --iterations 3000 --lr 0.01 --objective rmse
 
 Flies the case (hover, the given rotor failed, the given start distribution, the vehicle
-scaled by --vehicle) on the SPEC evaluation seeds as `quadjax.evaluation.run_cases` does,
+scaled by --vehicle) on the SPEC evaluation seeds as `quadjax.rollout.evaluation.run_cases` does,
 under a controller: an exported policy (--policy), or (--baseline) the relaxed-hover
 baseline designed on the true, scaled vehicle, an oracle no policy has. For each crashed
 seed (or the seeds named by --only) it searches for a correction: a residual added to the
@@ -42,11 +42,11 @@ corrections of its first 4 s that keep it within 3 m. The fourth flies the basel
 (`BaselineConfig.two_rotor_below`) at that corner and searches nothing (`--only` alone).
 `--objective rmse` searches for the smallest rmse over t >= 5 s instead (the fifth: how
 close to the corners criterion's 0.1 m a flight of that vehicle gets, 0.104 m for seed 0;
-`benchmarks/corner_reachability.py` asks it at every heavy, weak corner).
+`experiments/robust/corner_reachability.py` asks it at every heavy, weak corner).
 `--method cem` samples corrections instead of following the gradient (the cross-entropy
 method), a search that the gradient's local optima do not trap:
 
-    python benchmarks/recoverability.py --policy policies/robust.npz --rotor 3 --start upset --only 88 \\
+    python experiments/robust/recoverability.py --policy policies/robust.npz --rotor 3 --start upset --only 88 \\
         --method cem --horizon 300 --tail 300 --iterations 300
 
 Writes its table into RESULTS.md.
@@ -69,15 +69,15 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine_description, write_section  # noqa: E402
 
+from quadjax.agents.refine import policy_action_fn  # noqa: E402
 from quadjax.baseline import BaselineConfig, BaselineController  # noqa: E402
-from quadjax.dynamics import rotor_positions  # noqa: E402
-from quadjax.env import EnvConfig, QuadrotorEnv  # noqa: E402
-from quadjax.evaluation import STARTS, Case, Controller, jax_controller, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
-from quadjax.randomization import PARAM_SCALE_RANGES  # noqa: E402
-from quadjax.refine import policy_action_fn  # noqa: E402
-from quadjax.trajectories import HOLD_TIME, MANEUVERS  # noqa: E402
+from quadjax.rollout.evaluation import STARTS, Case, Controller, jax_controller, numpy_controller, run_cases  # noqa: E402
+from quadjax.sim.dynamics import rotor_positions  # noqa: E402
+from quadjax.sim.params import make_params  # noqa: E402
+from quadjax.sim.randomization import PARAM_SCALE_RANGES  # noqa: E402
+from quadjax.sim.trajectories import HOLD_TIME, MANEUVERS  # noqa: E402
+from quadjax.task.env import EnvConfig, QuadrotorEnv  # noqa: E402
 
 CRASH_DISTANCE = EnvConfig().crash_distance
 DURATION_S = 40.0
@@ -367,7 +367,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"seed {i}: peak goal error {r['alone']:.3f} m alone, {r['best']:.3f} m with the best correction; "
               f"its 40 s flight: peak {r['flight_peak']:.3f} m, rmse {r['flight_rmse']:.3f} m (goal error at t = "
               + ", ".join(f"{t:g} s {e:.3f} m" for t, e in r["flight_at"].items()) + ")", flush=True)
-    command = "python benchmarks/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python experiments/robust/recoverability.py " + " ".join(argv if argv is not None else sys.argv[1:])
     table = "\n".join(f"| {r['seed']} | {r['start']['tilt_deg']:.1f} | {r['start']['rate']:.2f} | "
                       f"{r['start']['unopposed_rate']:.2f} | {r['start']['speed']:.2f} | "
                       f"{'yes' if r['crashed'] else 'no'} | {r['alone']:.3f} | {r['best']:.3f} | "
@@ -398,14 +398,16 @@ def main(argv: list[str] | None = None) -> None:
     unopposed = (f" Over the {args.seeds} starts, the largest rates no thrust opposes: "
                  + ", ".join(f"{starts['unopposed_rate'][i]:.2f} rad/s (seed {i}{', crashed' * bool(crash_mask[i])})"
                              for i in top) + ".")
-    body = (f"## Recoverability of crashed flights (`benchmarks/recoverability.py`)\n\n`{command}`\n\n"
+    name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
+    suffix = "_rmse" * (args.objective == "rmse") + "_cem" * (args.method == "cem")
+    search_kind = ", rmse search" * (args.objective == "rmse") + ", sampling search" * (args.method == "cem")
+    body = (f"## Recoverability: {name}, {case.label}{search_kind} (`experiments/robust/recoverability.py`)\n\n"
+            f"`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"{who_text[0].upper() + who_text[1:]}, {case.label}: {len(crashed)} of {args.seeds} seeds crash"
             f"{others}.{unopposed}{searched}\n\nTotal {time.perf_counter() - t0:.0f} s.")
     print(body)
     if not args.no_record:
-        name = Path(args.policy).stem if args.policy else "oracle_baseline" + ("_spinup" * bool(args.two_rotor_below))
-        suffix = "_rmse" * (args.objective == "rmse") + "_cem" * (args.method == "cem")
         write_section(f"recoverability_{name}_{case.label.removeprefix('hover_')}{suffix}", body)
 
 

@@ -1,6 +1,6 @@
 """Can one feedback law fly a light corner and its heavy twin? Baseline designs flown crosswise.
 
-    python benchmarks/twin_corners.py --policy policies/robust.npz
+    python experiments/robust/twin_corners.py --policy policies/robust.npz
 
 A light corner of the robust box (mass x0.8, inertia x1.2, kT x0.8) and its heavy twin (mass
 x1.2, inertia x0.8, kT x1.2) with the same kQ, tau and k_yaw have the same mass/kT: they
@@ -25,9 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import crashes_and_worst, machine_description, write_section  # noqa: E402
 
 from quadjax.baseline import BaselineConfig, BaselineController, solve_equilibrium  # noqa: E402
-from quadjax.evaluation import Case, numpy_controller, run_cases  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
+from quadjax.rollout.evaluation import Case, numpy_controller, run_cases  # noqa: E402
+from quadjax.sim.params import make_params  # noqa: E402
 
 TWINS = {"light": {"mass_scale": 0.8, "inertia_scale": 1.2, "k_thrust_scale": 0.8},
          "between": {"mass_scale": 1.0, "inertia_scale": 1.0, "k_thrust_scale": 1.0},
@@ -71,10 +71,10 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(f"| {k_torque:g}, {motor_tau:g} | {same} | {who} | {crashes_and_worst(light, args.seeds)} | "
                         f"{crashes_and_worst(heavy, args.seeds)} |")
             print(rows[-1], flush=True)
-    command = "python benchmarks/twin_corners.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = "python experiments/robust/twin_corners.py " + " ".join(argv if argv is not None else sys.argv[1:])
     ratio = (TWINS["heavy"]["k_thrust_scale"] / TWINS["heavy"]["inertia_scale"]) / (
         TWINS["light"]["k_thrust_scale"] / TWINS["light"]["inertia_scale"])
-    body = (f"## A light corner and its heavy twin (`benchmarks/twin_corners.py`)\n\n`{command}`\n\n"
+    body = (f"## A light corner and its heavy twin (`experiments/robust/twin_corners.py`)\n\n`{command}`\n\n"
             f"Machine: {machine_description()}\n\n"
             f"Light: mass x0.8, inertia x1.2, kT x0.8; heavy: mass x1.2, inertia x0.8, kT x1.2 ({ratio:.2f} times the "
             f"light one's roll and pitch authority); both with the kQ and tau scales of the row and k_yaw x{K_YAW:g}. "
