@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from quadjax._machine import machine_description  # noqa: F401  (re-exported for the scripts)
+from quadjax.utils import machine_description  # noqa: F401  (re-exported for the scripts)
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 

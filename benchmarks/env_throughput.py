@@ -94,10 +94,10 @@ def _worker(spec: dict) -> None:
     from jax.sharding import Mesh, NamedSharding
     from jax.sharding import PartitionSpec as P
 
-    from quadjax import dynamics, trajectories
-    from quadjax.env import EnvConfig, QuadrotorEnv
-    from quadjax.params import make_params
-    from quadjax.wrappers import wrap_for_training
+    from quadjax.sim import dynamics, trajectories
+    from quadjax.sim.params import make_params
+    from quadjax.task.env import EnvConfig, QuadrotorEnv
+    from quadjax.task.wrappers import wrap_for_training
 
     opts = dict(spec["runner"])
     if opts.get("devices") is None:
@@ -256,7 +256,7 @@ def numpy_reference_rate(seconds: float) -> float:
     sys.path.insert(0, str(ROOT / "tests"))
     import reference as ref
 
-    from quadjax.params import make_params
+    from quadjax.sim.params import make_params
 
     P = ref.paper_params()
     substeps = make_params().num_substeps
@@ -356,7 +356,7 @@ def _report(args, sizes, res, ablation, baselines, np_rate, load0, load1, second
     sys.path.insert(0, str(HERE))
     from _report import machine_description
 
-    from quadjax.params import make_params
+    from quadjax.sim.params import make_params
 
     big = sizes[-1]
     table = {name: {r["n"]: r for r in out if r["task"] == "table"} for name, out in res.items()}

@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import machine_description, write_section  # noqa: E402
 
-from quadjax.eval import load_policy, run_suite  # noqa: E402
+from quadjax.report.suite import run_suite  # noqa: E402
+from quadjax.runs.loading import load_policy  # noqa: E402
 
 
 def main() -> None:

@@ -8,7 +8,7 @@
 The task: the default preset's (`train/paper_hover.toml`) training env, `TrainConfig.env_config()`
 (rotor 1 fails while hovering, 10 s episodes, the preset's crash penalty and perturbations),
 for every trainer. The check: SPEC section 5 `hover`, evaluated exactly as the trainer's
-benchmark does: `quadjax.evaluation.hover_check` on a `quadjax.inference.Policy` (NumPy),
+benchmark does: `quadjax.rollout.evaluation.hover_check` on a `quadjax.inference.Policy` (NumPy),
 100 seeds, 40 s, no crash and worst-seed rmse <= 0.1 m. Every peer's actor is copied into a
 `Policy` (weights, biases, its observation normaliser; deterministic action tanh(mean)), and
 the copy is checked against the library's own deterministic action on a few observations.
@@ -16,14 +16,14 @@ the copy is checked against the library's own deterministic action on a few obse
 Trainers, each in its own process (peak memory = that process's maximum resident set, from
 `os.wait4`), each with the same wall-clock budget:
 
-1. quadjax: `quadjax.trainer` with the default preset, unchanged: SAC, and a checked policy with
+1. quadjax: `quadjax.agents.sac.trainer` with the default preset, unchanged: SAC, and a checked policy with
    at most REFINE_MAX_CRASHES crashing seeds refined for the preset's `refine_iterations` steps
-   (`quadjax.refine`, on the clock) and checked again.
+   (`quadjax.agents.refine`, on the clock) and checked again.
 2. Brax SAC: `brax.training.agents.sac.train` on `QuadrotorEnv` with
-   `wrap_env_fn=quadjax.wrappers.wrap_for_training`; settings in BRAX_SAC below.
-3. SBX SAC (Stable-Baselines-Jax) through `quadjax.gymnasium_env.QuadrotorGymEnv`.
+   `wrap_env_fn=quadjax.task.wrappers.wrap_for_training`; settings in BRAX_SAC below.
+3. SBX SAC (Stable-Baselines-Jax) through `quadjax.task.gymnasium_env.QuadrotorGymEnv`.
 4. Stable-Baselines3 SAC (PyTorch, CPU) through the same Gymnasium env.
-   SB3 and SBX see observations normalised by the fixed `quadjax.env.observation_normalization`
+   SB3 and SBX see observations normalised by the fixed `quadjax.task.env.observation_normalization`
    (the one the quadjax trainer uses; a Gymnasium ObservationWrapper), which goes into the
    exported Policy, so the check feeds every policy raw observations. Settings in SB3_SAC.
 
@@ -36,7 +36,7 @@ exceeds the budget. Reported per trainer: time to pass (or 'not within budget' w
 check), env steps and gradient updates used, steady env steps/s and updates/s, peak memory.
 
 The throughput part times one vehicle's control step (0.01 s) in: the NumPy float64
-reference (benchmarks/env_throughput.py), MuJoCo `mj_step` on `quadjax.mjcf`'s model
+reference (benchmarks/env_throughput.py), MuJoCo `mj_step` on `quadjax.report.mjcf`'s model
 (num_substeps RK4 `mj_step`s per control step, the rigid body only: no motor dynamics, drag
 or gyroscopic term), MJX (vmapped `mjx.step`, if it imports), quadjax's jitted vmapped
 `QuadrotorEnv.step`, and the Gymnasium interfaces (what SB3/SBX step).
@@ -107,7 +107,7 @@ class _Clock:
         """Hover check of `policy` (a quadjax.inference.Policy), excluded from the clock; True to stop."""
         import numpy as np
 
-        from quadjax.evaluation import hover_check
+        from quadjax.rollout.evaluation import hover_check
 
         train_s = self.train_s()
         t = time.perf_counter()
@@ -144,7 +144,7 @@ class _Clock:
 
 
 def _task_config(tiny: bool):
-    from quadjax.config import load_preset
+    from quadjax.agents.config import load_preset
 
     config = load_preset("paper_hover").replace(total_steps=10**9, eval_every=0, tensorboard=False)
     return config.replace(**TINY["quadjax"]) if tiny else config
@@ -154,7 +154,7 @@ def _policy(weights, biases, obs_mean, obs_std, source: str):
     import numpy as np
 
     from quadjax.inference import Policy
-    from quadjax.params import make_params
+    from quadjax.sim.params import make_params
 
     p = make_params("paper")
     return Policy(tuple(np.asarray(w, np.float32) for w in weights), tuple(np.asarray(b, np.float32) for b in biases),
@@ -165,10 +165,10 @@ def _policy(weights, biases, obs_mean, obs_std, source: str):
 def _run_quadjax(spec: dict, clock: _Clock) -> None:
     import jax
 
-    from quadjax.export import export_policy
+    from quadjax.agents.refine import refine_params
+    from quadjax.agents.sac.trainer import make_trainer
     from quadjax.inference import Policy
-    from quadjax.refine import refine_params
-    from quadjax.trainer import make_trainer
+    from quadjax.policy.export import export_policy
 
     config = _task_config(spec["tiny"])
     refiner_cache: dict = {}
@@ -222,8 +222,8 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
     from brax.training.agents.sac import networks as sac_networks
     from brax.training.agents.sac import train as sac
 
-    from quadjax.env import QuadrotorEnv
-    from quadjax.wrappers import wrap_for_training
+    from quadjax.task.env import QuadrotorEnv
+    from quadjax.task.wrappers import wrap_for_training
 
     s = {**BRAX_SAC, **(TINY["brax"] if spec["tiny"] else {})}
     config = _task_config(spec["tiny"])
@@ -286,8 +286,8 @@ def _run_sb3(spec: dict, clock: _Clock, use_sbx: bool) -> None:
     import gymnasium as gym
     import numpy as np
 
-    from quadjax.env import observation_normalization
-    from quadjax.gymnasium_env import QuadrotorGymEnv
+    from quadjax.task.env import observation_normalization
+    from quadjax.task.gymnasium_env import QuadrotorGymEnv
 
     if use_sbx:
         from sbx import SAC
@@ -412,9 +412,9 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
     sys.path.insert(0, str(HERE))
     import env_throughput
 
-    from quadjax.env import EnvConfig, QuadrotorEnv
-    from quadjax.gymnasium_env import QuadrotorGymEnv, QuadrotorVectorEnv
-    from quadjax.params import make_params
+    from quadjax.sim.params import make_params
+    from quadjax.task.env import EnvConfig, QuadrotorEnv
+    from quadjax.task.gymnasium_env import QuadrotorGymEnv, QuadrotorVectorEnv
 
     res: dict = {"numpy": env_throughput.numpy_reference_rate(seconds)}
     params = make_params()
@@ -431,7 +431,7 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
     # MuJoCo, one model, a Python loop of mj_step (num_substeps per control step).
     import mujoco
 
-    from quadjax import mjcf
+    from quadjax.report import mjcf
 
     model = mjcf.load_model()
     data = mujoco.MjData(model)
@@ -502,8 +502,8 @@ def _mjx_worker(sizes: list[int], seconds: float) -> None:
     import jax
     import jax.numpy as jnp
 
-    from quadjax import mjcf
-    from quadjax.params import make_params
+    from quadjax.report import mjcf
+    from quadjax.sim.params import make_params
 
     params, rates = make_params(), {}
     try:
@@ -716,7 +716,7 @@ def main() -> None:
     tp = None
     if not args.no_throughput:
         tp = throughput(args.sizes, args.throughput_seconds, mjx=not args.no_mjx)
-        from quadjax.params import make_params
+        from quadjax.sim.params import make_params
 
         tp["substeps"] = make_params().num_substeps
         print(json.dumps(tp, indent=1, default=str), flush=True)

@@ -2,7 +2,7 @@
 
 For num_substeps in {1, 2, 4, 8}, in float64 and float32, runs the ten SPEC accuracy
 cases of tests/reference.py (100 steps = 1 s of the random PWM walk; no failure and each
-rotor failed; without and with wind) through `quadjax.dynamics.rk4_step` and reports the
+rotor failed; without and with wind) through `quadjax.sim.dynamics.rk4_step` and reports the
 max position error and the max quaternion component error over all steps and cases,
 against DOP853 at rtol 1e-10. SPEC tolerance: 1 mm and 1e-3.
 
@@ -28,8 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import reference  # noqa: E402
 from _report import machine_description, write_section  # noqa: E402
 
-from quadjax import dynamics  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
+from quadjax.sim import dynamics  # noqa: E402
+from quadjax.sim.params import make_params  # noqa: E402
 
 SUBSTEPS = (1, 2, 4, 8)
 POS_TOL, QUAT_TOL = 1e-3, 1e-3

@@ -8,7 +8,7 @@ included in the clock), exports the policy every `--check_every` chunks and
 runs the hover check on it through the NumPy inference module (SPEC section 5
 hover, 40 s, 100 seeds, no crash and worst-seed rmse <= 0.1 m). With
 `--refine N`, every checked policy that does not crash (but has not passed) is
-refined for N steps through the simulator (`quadjax.refine`, the step the training
+refined for N steps through the simulator (`quadjax.agents.refine`, the step the training
 CLI runs after SAC when refine_iterations > 0) and checked again; the refinement
 is on the training clock. The time spent in the checks is excluded from the
 training clock and reported apart.
@@ -30,20 +30,20 @@ T0 = time.perf_counter()
 
 import jax  # noqa: E402
 
-from quadjax.checkpoint import save_networks, warm_start  # noqa: E402
-from quadjax.config import TrainConfig, load_preset  # noqa: E402
-from quadjax.evaluation import hover_check  # noqa: E402
-from quadjax.export import export_policy  # noqa: E402
+from quadjax.agents.config import TrainConfig, load_preset  # noqa: E402
+from quadjax.agents.sac.trainer import make_trainer  # noqa: E402
 from quadjax.inference import Policy  # noqa: E402
-from quadjax.train import _parse_value  # noqa: E402
-from quadjax.trainer import make_trainer  # noqa: E402
+from quadjax.policy.export import export_policy  # noqa: E402
+from quadjax.rollout.evaluation import hover_check  # noqa: E402
+from quadjax.runs.checkpoint import save_networks, warm_start  # noqa: E402
+from quadjax.runs.training import _parse_value  # noqa: E402
 
 _REFINER_CACHE: dict = {}
 
 
 def _refine(config: TrainConfig, trainer, state, steps: int):
-    """The exported actor of `state` refined for `steps` steps (`quadjax.refine`); (params, seconds)."""
-    from quadjax.refine import refine_params
+    """The exported actor of `state` refined for `steps` steps (`quadjax.agents.refine`); (params, seconds)."""
+    from quadjax.agents.refine import refine_params
 
     t = time.perf_counter()
     actor = refine_params(trainer, trainer.policy_params(state), steps, config.seed, _REFINER_CACHE)

@@ -24,8 +24,8 @@ WORKER = f"""
 import json, time
 t0 = time.perf_counter()
 import jax
-from quadjax.config import load_preset
-from quadjax.trainer import make_trainer
+from quadjax.agents.config import load_preset
+from quadjax.agents.sac.trainer import make_trainer
 tr = make_trainer(load_preset("paper_hover").replace(chunk_steps={CHUNK_STEPS}, eval_every=0))
 t = time.perf_counter(); s = tr.init(jax.random.PRNGKey(0)); jax.block_until_ready(s); init = time.perf_counter() - t
 t = time.perf_counter(); s, m = tr.chunk(s); jax.block_until_ready(m); first = time.perf_counter() - t

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadjax import dynamics
+from quadjax.sim import dynamics
 
 DATA = Path(__file__).parent / "data"
 GOLDEN_DIR = DATA / "golden"

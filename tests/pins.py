@@ -39,8 +39,8 @@ def _is_timing(column: str) -> bool:
 
 def short_run() -> dict:
     """The metrics and refinement rows of the short run (timings left out)."""
-    from quadjax.config import load_preset
-    from quadjax.train import train
+    from quadjax.agents.config import load_preset
+    from quadjax.runs.training import train
 
     config = load_preset("paper_hover").replace(**SHORT_RUN)
     with tempfile.TemporaryDirectory() as tmp:
@@ -50,8 +50,8 @@ def short_run() -> dict:
 
 def hover_checks(seeds: int = HOVER_SEEDS) -> dict:
     """`hover_check` of every shipped policy (rmse figures as repr strings)."""
-    from quadjax.evaluation import hover_check
     from quadjax.inference import Policy
+    from quadjax.rollout.evaluation import hover_check
 
     out = {}
     for name in SHIPPED:

@@ -1,7 +1,7 @@
 """Independent float64 NumPy/SciPy reference of SPEC section 3 (test oracle).
 
 Written from SPEC.md alone, in plain vector NumPy, sharing no code with
-`quadjax.dynamics`. The state vector is `[p(3), q(4), v(3), omega(3), w(4), dw(4)]`.
+`quadjax.sim.dynamics`. The state vector is `[p(3), q(4), v(3), omega(3), w(4), dw(4)]`.
 Parameters come in as a plain dict (`paper_params()`), so no quadjax object is used.
 """
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from quadjax import dynamics
 from quadjax.baseline import BaselineConfig, BaselineController, solve_equilibrium
-from quadjax.evaluation import Case, run_cases
-from quadjax.params import make_params
+from quadjax.rollout.evaluation import Case, run_cases
+from quadjax.sim import dynamics
+from quadjax.sim.params import make_params
 
 
 def _spinning_state(eq):
@@ -72,7 +72,7 @@ def test_baseline_holds_hover_after_rotor_1_fails():
 
 def test_relaxed_hover_pwm_measures_the_thrust_margin_on_three_rotors():
     from quadjax.baseline import relaxed_hover_pwm
-    from quadjax.randomization import scale_params
+    from quadjax.sim.randomization import scale_params
 
     nominal = make_params("paper")
     pwm, ratio = relaxed_hover_pwm(nominal)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_training
 
-from quadjax import wrappers
-from quadjax.env import EnvConfig, QuadrotorEnv
+from quadjax.task import wrappers
+from quadjax.task.env import EnvConfig, QuadrotorEnv
 
 N, L = 4, 5
 ENV = QuadrotorEnv(EnvConfig(failed_rotors=(1, 2, 3, 4), episode_length=L))

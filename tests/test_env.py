@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 import reference
 
-from quadjax import trajectories, wrappers
-from quadjax.env import EnvConfig, QuadrotorEnv
-from quadjax.params import make_params
+from quadjax.sim import trajectories
+from quadjax.sim.params import make_params
+from quadjax.task import wrappers
+from quadjax.task.env import EnvConfig, QuadrotorEnv
 
 P = make_params()
 T = 100

@@ -8,9 +8,9 @@ import jax
 import numpy as np
 import pytest
 
-from quadjax.evaluation import Case, hover_check, maneuver_metrics, numpy_controller, run_cases, run_maneuver
 from quadjax.inference import Policy
-from quadjax.rollout import Rollout
+from quadjax.rollout.engine import Rollout
+from quadjax.rollout.evaluation import Case, hover_check, maneuver_metrics, numpy_controller, run_cases, run_maneuver
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"
@@ -123,7 +123,7 @@ def _write(path: Path, arrays: dict) -> Path:
 
 
 def test_cli_errors(tmp_path, capsys):
-    from quadjax.eval import main
+    from quadjax.cli.eval import main
 
     assert main(["--policy", str(tmp_path / "nope.npz")]) == 2
     assert "not found" in capsys.readouterr().err
@@ -178,8 +178,8 @@ def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
 
 
 def test_cli_end_to_end_with_readme(tmp_path, capsys):
-    from quadjax.eval import main
-    from quadjax.report import README_END, README_START
+    from quadjax.cli.eval import main
+    from quadjax.report.tables import README_END, README_START
 
     readme = tmp_path / "README.md"
     readme.write_text(f"# title\n\nbefore\n\n## Results\n\n{README_START}\nold text\n{README_END}\n\nafter\n")
@@ -205,11 +205,11 @@ def test_cli_end_to_end_with_readme(tmp_path, capsys):
 
 def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     """A training run directory is evaluated through its checkpoint's actor, exactly as its export."""
-    from quadjax.checkpoint import save_checkpoint
-    from quadjax.config import load_preset
-    from quadjax.eval import load_policy
-    from quadjax.export import export_policy
-    from quadjax.trainer import make_trainer
+    from quadjax.agents.config import load_preset
+    from quadjax.agents.sac.trainer import make_trainer
+    from quadjax.policy.export import export_policy
+    from quadjax.runs.checkpoint import save_checkpoint
+    from quadjax.runs.loading import load_policy
 
     config = load_preset("paper_hover").replace(num_envs=2, buffer_size=200, batch_size=4, learning_starts=1,
                                                 actor_hidden=(8, 8), critic_hidden=(8, 8, 8), tensorboard=False,

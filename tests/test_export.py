@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax import sac
-from quadjax.env import observation_normalization
-from quadjax.export import export_policy
+from quadjax.agents.sac import losses as sac
 from quadjax.inference import Policy, PolicyFileError
-from quadjax.trainer import deterministic_action
+from quadjax.policy.export import export_policy
+from quadjax.policy.networks import deterministic_action
+from quadjax.task.env import observation_normalization
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,9 +49,11 @@ def test_numpy_actions_match_jax(policy_file, actor_and_params):
     assert np_action.dtype == np.float32 and np_action.shape == (256, 4)
     assert np.max(np.abs(np_action - jax_action)) <= 1e-5
     assert np.std(np_action) > 0.05  # not a trivially constant policy
+    # The same observation gives the same action alone or in a batch, bit for bit.
     single = pi(obs[0])
     assert single.shape == (4,)
-    np.testing.assert_allclose(single, np_action[0], atol=1e-6)
+    np.testing.assert_array_equal(np.stack([pi(o) for o in obs]), np_action)
+    np.testing.assert_array_equal(pi(obs[:3]), np_action[:3])
 
 
 def test_metadata_is_stored(policy_file):

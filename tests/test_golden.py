@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from helpers import GOLDEN_CASES, SPIN_CASE, WALK_CASES, alive_of, simulate_np
 
-from quadjax import dynamics
-from quadjax.env import EnvConfig, observation, reward
-from quadjax.params import make_params
+from quadjax.sim import dynamics
+from quadjax.sim.params import make_params
+from quadjax.task.env import EnvConfig, observation, reward
 
 
 def _simulate(case, params):

@@ -14,9 +14,9 @@ from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
-from quadjax import gymnasium_env as ge
-from quadjax.env import EnvConfig, QuadrotorEnv
-from quadjax.wrappers import wrap_for_training
+from quadjax.task import gymnasium_env as ge
+from quadjax.task.env import EnvConfig, QuadrotorEnv
+from quadjax.task.wrappers import wrap_for_training
 
 L = 6  # short episodes: time limits within a few steps
 CONFIG = EnvConfig(failed_rotors=(1, 2, 3, 4), trajectories=("hover", "circle_xy"), episode_length=L)

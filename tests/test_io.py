@@ -2,7 +2,7 @@
 
 import os
 
-from quadjax._io import atomic_write_bytes
+from quadjax.utils import atomic_write_bytes
 
 
 def test_atomic_write_replaces_the_file_and_leaves_no_temporary(tmp_path):

@@ -44,9 +44,9 @@ import mujoco  # a core dependency: a broken install must fail here, not skip th
 import numpy as np
 import pytest
 
-from quadjax import dynamics as dyn
-from quadjax import mjcf
-from quadjax.params import QuadParams, make_params
+from quadjax.report import mjcf
+from quadjax.sim import dynamics as dyn
+from quadjax.sim.params import QuadParams, make_params
 
 NUM_STEPS = 200  # 2 s at dt = 0.01 s
 
@@ -237,7 +237,7 @@ def test_model_matches_params(which: str) -> None:
 
 
 def test_asset_is_the_paper_model() -> None:
-    """The packaged XML is `model_xml()` of the paper preset (regenerate: python -m quadjax.mjcf)."""
+    """The packaged XML is `model_xml()` of the paper preset (regenerate: python -m quadjax mjcf)."""
     assert mjcf.ASSET_PATH.read_text() == mjcf.model_xml(make_params("paper"))
     assert mjcf.load_model().nu == 4
     assert mjcf.load_model(timestep=1e-3).opt.timestep == 1e-3

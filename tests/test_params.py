@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from helpers import CHUNK, simulate
 
-from quadjax import dynamics
-from quadjax.params import PRESETS, QuadParams, make_params, validate_params
+from quadjax.sim import dynamics
+from quadjax.sim.params import PRESETS, QuadParams, make_params, validate_params
 
 SPEC_TABLE = dict(mass=1.2, gravity=9.81, arm_x=0.16, arm_y=0.16, motor_height=0.05,
                   inertia=(0.0123, 0.0123, 0.0123), rotor_inertia=2.7e-5, k_thrust=1.076e-5,

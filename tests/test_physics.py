@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import CHUNK, alive_of, derivative, simulate, simulate_np
 
-from quadjax import dynamics
-from quadjax.params import make_params
+from quadjax.sim import dynamics
+from quadjax.sim.params import make_params
 
 P = make_params()
 ZERO3 = np.zeros(3)

@@ -14,8 +14,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from quadjax import dynamics, trajectories
-from quadjax.params import make_params
+from quadjax.sim import dynamics, trajectories
+from quadjax.sim.params import make_params
 
 P = make_params()
 STEPS = 1000

@@ -13,7 +13,7 @@ import pytest
 import reference
 from helpers import derivative, max_errors, simulate_np
 
-from quadjax.params import make_params
+from quadjax.sim.params import make_params
 
 POS_TOL, QUAT_TOL = 1e-3, 1e-3
 CASES = reference.accuracy_cases(steps=100)

@@ -1,4 +1,4 @@
-"""Refinement through the differentiable simulator (quadjax.refine)."""
+"""Refinement through the differentiable simulator (quadjax.agents.refine)."""
 
 import csv
 from pathlib import Path
@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 from test_train import tiny_config
 
-from quadjax.config import load_preset
-from quadjax.inference import Policy
-from quadjax.refine import actor_params_from_policy, main, make_refiner
-from quadjax.train import TrainingDiverged, _is_better, refine_run, train
-from quadjax.trainer import deterministic_action, make_trainer
+from quadjax.agents.config import load_preset
+from quadjax.agents.refine import actor_params_from_policy, make_refiner
+from quadjax.agents.sac.trainer import make_trainer
+from quadjax.cli.refine import main
+from quadjax.policy.networks import deterministic_action
+from quadjax.policy.runtime import Policy
+from quadjax.runs.training import TrainingDiverged, _is_better, refine_run, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"

@@ -1,4 +1,4 @@
-"""quadjax.render: kinematic playback of the MJCF vehicle, frames, GIF/MP4, the no-OpenGL path, eval --video.
+"""quadjax.report.render: kinematic playback of the MJCF vehicle, frames, GIF/MP4, the no-OpenGL path, eval --video.
 
 These tests render for real (MUJOCO_GL=egl: Mesa's EGL works on a CPU-only machine); only the
 no-OpenGL path is simulated, by making the GL context creation raise.
@@ -18,9 +18,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from quadjax import render  # noqa: E402
-from quadjax.dynamics import quat_to_rotation, rotor_positions  # noqa: E402
-from quadjax.params import make_params  # noqa: E402
+from quadjax.cli import render as render_cli  # noqa: E402
+from quadjax.report import render  # noqa: E402
+from quadjax.sim.dynamics import quat_to_rotation, rotor_positions  # noqa: E402
+from quadjax.sim.params import make_params  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / "policies" / "paper_hover.npz"
@@ -91,7 +92,7 @@ def test_frames_show_the_motion_and_the_goal_path(tmp_path):
 
 def test_a_rollout_is_rendered_to_its_end(tmp_path):
     """A `Rollout` (arrays (T+1, N, ...)): vehicle `index`; frames stop where its episode ended."""
-    from quadjax.rollout import Rollout
+    from quadjax.rollout.engine import Rollout
 
     a, b = _flight(0.6), _flight(0.6)
     b["position"] = b["position"] + np.array([0.0, 1.0, 0.0])
@@ -159,9 +160,9 @@ def test_bad_requests():
 
 def test_cli_names_a_bad_rotor_or_duration(tmp_path, capsys):
     out = str(tmp_path / "v.gif")
-    assert render.main(["--policy", "baseline", "--failed-rotor", "5", "--out", out]) == 2
+    assert render_cli.main(["--policy", "baseline", "--failed-rotor", "5", "--out", out]) == 2
     assert "--failed-rotor must be 1..4" in capsys.readouterr().err
-    assert render.main(["--policy", "baseline", "--duration", "-1", "--out", out]) == 2
+    assert render_cli.main(["--policy", "baseline", "--duration", "-1", "--out", out]) == 2
     assert "--duration must be > 0" in capsys.readouterr().err
 
 
@@ -172,7 +173,7 @@ EVAL_TINY = ["--policy", str(POLICY), "--seeds", "1", "--duration", "0.6", "--no
 def test_eval_video(tmp_path, monkeypatch, capsys):
     """`python -m quadjax.eval --video` writes the video beside the report; without OpenGL it says so,
     writes no video and the rest of the evaluation runs (exit 0)."""
-    from quadjax.eval import main
+    from quadjax.cli.eval import main
 
     assert main(EVAL_TINY + ["--out", str(tmp_path / "ok")]) == 0
     gif = tmp_path / "ok" / "saddle_policy.gif"

@@ -8,13 +8,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax.config import load_preset
-from quadjax.env import EnvConfig, QuadrotorEnv
-from quadjax.evaluation import Case, numpy_controller, run_cases
+from quadjax.agents.config import load_preset
+from quadjax.cli.scenarios import main
 from quadjax.inference import Policy
-from quadjax.params import make_params
-from quadjax.randomization import PARAM_SCALE_RANGES, UPSET_START, param_corners, parse_vehicle_label, randomize_params
-from quadjax.scenarios import SCENARIOS, main, robust_targets, scenario_cases
+from quadjax.report.scenarios import SCENARIOS, robust_targets, scenario_cases
+from quadjax.rollout.evaluation import Case, numpy_controller, run_cases
+from quadjax.sim.params import make_params
+from quadjax.sim.randomization import (
+    PARAM_SCALE_RANGES,
+    UPSET_START,
+    param_corners,
+    parse_vehicle_label,
+    randomize_params,
+)
+from quadjax.task.env import EnvConfig, QuadrotorEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"
@@ -225,7 +232,7 @@ def test_robust_preset_draws_what_the_issue_asks():
     assert config.failed_rotors == (1, 2, 3, 4) and config.wind_range == (0.0, 5.0) and config.randomize_params
     assert config.env_config().start == UPSET_START
     assert "random" in config.trajectories and "hover" in config.trajectories
-    from quadjax.randomization import randomize_params as fn
+    from quadjax.sim.randomization import randomize_params as fn
 
     env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=fn)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
@@ -316,10 +323,10 @@ def test_scenarios_cli_plumbing(tmp_path, capsys):
 
 @pytest.mark.parametrize("rotor", [2, 3, 4])
 def test_each_failed_rotor_is_rotor_1_in_a_mirror_or_a_half_turn(rotor):
-    """The dynamics of rotor k failed, mapped by quadjax.symmetry, are those of rotor 1 failed."""
-    from quadjax import dynamics
-    from quadjax.env import observation
-    from quadjax.symmetry import MIRRORS, PERMUTATIONS, action_from_rotor1, observation_to_rotor1, state_to_rotor1
+    """The dynamics of rotor k failed, mapped by quadjax.task.symmetry, are those of rotor 1 failed."""
+    from quadjax.sim import dynamics
+    from quadjax.task.env import observation
+    from quadjax.task.symmetry import MIRRORS, PERMUTATIONS, action_from_rotor1, observation_to_rotor1, state_to_rotor1
 
     params = make_params("paper")
     step = jax.jit(dynamics.rk4_step)
@@ -357,8 +364,8 @@ def test_each_failed_rotor_is_rotor_1_in_a_mirror_or_a_half_turn(rotor):
 
 
 def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
-    from quadjax.distill import DistillConfig, make_distiller
-    from quadjax.refine import policy_action_fn
+    from quadjax.agents.distill import DistillConfig, make_distiller
+    from quadjax.agents.refine import policy_action_fn
 
     task = load_preset("any_rotor_hover")
     teacher_policy = Policy.load(SHIPPED)
@@ -393,7 +400,7 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
     """A teacher with memory (a `Controller`, like the baseline) keeps it per vehicle across
     steps and starts afresh when the vehicle's episode restarts: a teacher that counts its
     steps labels every state with the step's index within its own episode, never beyond."""
-    from quadjax.distill import DistillConfig, make_distiller
+    from quadjax.agents.distill import DistillConfig, make_distiller
 
     length = 30
 
@@ -440,7 +447,7 @@ def test_shipped_robust_policy_recovers_from_upsets_and_flies_the_windy_saddle()
 
 
 def test_distill_cli_names_bad_inputs(tmp_path, capsys):
-    from quadjax.distill import main as distill_main
+    from quadjax.cli.distill import main as distill_main
 
     common = ["--preset", "robust", "--out", str(tmp_path / "out")]
     assert distill_main(["--teacher", "baseline", "--student_hidden", "wide", *common]) == 2

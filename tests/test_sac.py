@@ -1,11 +1,11 @@
-"""Unit tests of the SAC pieces in quadjax.sac (pure functions, small shapes)."""
+"""Unit tests of the SAC pieces in quadjax.agents.sac.losses (pure functions, small shapes)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from quadjax import sac
+from quadjax.agents.sac import losses as sac
 
 
 def test_critic_target_matches_formula_and_stops_at_termination():

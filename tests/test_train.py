@@ -11,10 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadjax.checkpoint import load_checkpoint
-from quadjax.config import TrainConfig, list_presets, load_preset
-from quadjax.inference import Policy
-from quadjax.train import TrainingDiverged, main, train
+from quadjax.agents.config import TrainConfig, list_presets, load_preset
+from quadjax.cli.train import main
+from quadjax.policy.runtime import Policy
+from quadjax.runs.checkpoint import load_checkpoint
+from quadjax.runs.training import TrainingDiverged, train
 
 TINY = dict(num_envs=8, buffer_size=8 * 100, chunk_steps=20, updates_per_step=2, batch_size=16,
             learning_starts=10, total_steps=80, checkpoint_every=1, eval_every=2, eval_envs=2,
@@ -86,7 +87,7 @@ def test_help_shows_the_default_presets_values(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert f"(paper_hover: {load_preset('paper_hover').num_envs};" in text
     # mujoco.mjx's notice that the optional Warp backend is missing must not open the output
-    out = subprocess.run([sys.executable, "-m", "quadjax.train", "--help"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--help"], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0 and out.stdout.startswith("usage: python -m quadjax.train"), out.stdout[:200]
 
@@ -98,7 +99,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "quadjax.train", "--no_progress", "--run_dir", str(killed),
+    proc = subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no_progress", "--run_dir", str(killed),
                              *TINY_ARGS], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.time() + 240
@@ -132,7 +133,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
         train(config, run_dir=tmp_path / "run", progress=False)
     import jax
 
-    from quadjax.trainer import make_trainer
+    from quadjax.agents.sac.trainer import make_trainer
 
     template = make_trainer(config).init(jax.random.PRNGKey(0))
     state, next_chunk = load_checkpoint(tmp_path / "run" / "checkpoint.msgpack", template)
@@ -144,8 +145,8 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
 def test_two_cpu_devices_shard_envs_and_batch(tmp_path):
     code = f"""
 import jax, numpy as np
-from quadjax.config import load_preset
-from quadjax.trainer import make_trainer
+from quadjax.agents.config import load_preset
+from quadjax.agents.sac.trainer import make_trainer
 assert jax.device_count() == 2
 cfg = load_preset("paper_hover").replace(**{TINY!r})
 tr = make_trainer(cfg)
@@ -169,8 +170,8 @@ print("ok", int(state.replicated.updates))
 def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
     import jax
 
-    from quadjax.checkpoint import CheckpointError, warm_start
-    from quadjax.trainer import make_trainer
+    from quadjax.agents.sac.trainer import make_trainer
+    from quadjax.runs.checkpoint import CheckpointError, warm_start
 
     source = train(tiny_config(total_steps=40), run_dir=tmp_path / "source", progress=False)
     saved = Policy.load(source / "policy.npz")
@@ -197,7 +198,7 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
 def test_actor_average_is_what_gets_exported(tmp_path):
     import jax
 
-    from quadjax.trainer import make_trainer
+    from quadjax.agents.sac.trainer import make_trainer
 
     config = tiny_config(actor_average=0.9)
     trainer = make_trainer(config)
@@ -215,7 +216,7 @@ def test_actor_average_is_what_gets_exported(tmp_path):
 
 
 def test_best_policy_rule_fewest_crashes_then_lower_worst_rmse_then_return():
-    from quadjax.train import _is_better
+    from quadjax.runs.training import _is_better
 
     def row(crashes, worst, ret=-100.0):
         return {"eval_crashes": str(crashes), "eval_rmse_worst": str(worst), "eval_return": str(ret)}

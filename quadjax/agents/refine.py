@@ -1,0 +1,227 @@
+"""Refine a trained policy by gradient descent through the differentiable simulator.
+
+SAC's deterministic policy is an integrator on the PWMs (the action is a PWM
+increment), and it comes to rest wherever its output crosses zero: a few
+centimetres off the goal, the same offset for every seed. The simulator is pure
+JAX, so the closed loop (vehicle + policy) is differentiable, and the error itself
+can be descended: each iteration flies a batch of vehicles for `refine_horizon`
+steps with the deterministic policy and takes an Adam step on
+
+    mean over steps and vehicles of  huber(|p_goal - p|) + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
+
+(m^2; huber is the square up to `refine_huber` m and linear beyond; the second term
+keeps the PWMs from chattering; with `refine_relative_floor` > 0 each vehicle's mean over
+the steps is weighted by 1 / (floor + that mean), so vehicles pull by their relative error
+and a precise one is not drowned by one far off), back-propagated through the
+dynamics of the window (truncated backpropagation through time). The flights go on
+from one window to the next and restart with fresh draws when they end, so the
+windows cover the whole episode: the transient after the failure and the long hover.
+
+Those flights spend most of their time hovering, so a policy that diverges in the
+spin-up after the failure from a few starts would keep crashing there. With
+`refine_transient_envs > 0` each step also flies that many fresh failures for
+`refine_transient_horizon` steps and adds the same mean with the plain squared error
+(no Huber cap, so a vehicle drifting off weighs in proportion), times
+`refine_transient_weight`. Measured on a SAC policy whose hover check had 2 crashing
+seeds (both diverging 1.4-4.4 s after the failure): refining the continuing flights
+alone, even with the squared error, left 1 of 128 evaluation seeds crashing; with 64
+fresh failures of 3 s per step every evaluation from step 100 on was crash-free, and
+the hover check passed (0 of 100, worst 0.056 m).
+
+The task is the training config's own (rotors, goals, wind, start states, vehicle
+randomisation), with `refine_episode_length`-step episodes.
+
+Only the actor's weights change; the exported policy has the same format.
+`make_refiner` builds the jitted step (`refine_chunk` iterations in one `lax.scan`).
+`quadjax.runs.training.train` runs it after SAC when `refine_iterations > 0`
+(`refine_run`: evaluations, the log and the exported files); `python -m quadjax refine`
+(`quadjax.cli.refine`) refines an existing run or policy file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from quadjax.agents.config import TrainConfig
+from quadjax.policy.networks import Actor, deterministic_action
+from quadjax.task.env import QuadrotorEnv
+from quadjax.task.wrappers import wrap_for_training
+
+__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "trainer_refiner",
+           "actor_params_from_policy", "policy_action_fn"]
+
+
+@struct.dataclass
+class RefineState:
+    """What one refinement chunk carries to the next: the actor, its optimiser and the flights."""
+    actor: Any
+    """Actor parameters (flax `sac.Actor`), the policy being refined."""
+    opt_state: Any
+    env_state: Any
+    """The batch of flights, continued from one window to the next."""
+    iterations: jax.Array
+    key: jax.Array
+    """Draws the fresh failures of the transient flights."""
+
+
+def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
+    """dist^2 up to `delta`, then growing linearly (2 delta dist - delta^2): far-off vehicles
+    (transients, sharp turns of a path) pull on the policy no harder than one at `delta`."""
+    return jnp.where(dist <= delta, dist * dist, 2.0 * delta * dist - delta * delta)
+
+
+def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
+    """The training task with `refine_episode_length`-step episodes, vmapped and auto-resetting,
+    its PWM clip passing `refine_clip_gradient` where it clips."""
+    env_config = dataclasses.replace(config.env_config(config.refine_episode_length),
+                                     pwm_clip_gradient=config.refine_clip_gradient)
+    return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
+
+
+class Refiner(NamedTuple):
+    """The jitted pieces of the refinement (see `make_refiner`)."""
+
+    init: Callable[[Any, jax.Array], RefineState]
+    chunk: Callable[[RefineState], tuple[RefineState, dict]]
+    loss_and_grad: Callable[[Any, Any], tuple[jax.Array, Any]]
+    loss_terms: Callable[[Any, Any], dict]
+
+
+def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]) -> Refiner:
+    """`init(actor_params, key) -> RefineState`; `chunk(state) -> (state, metrics)`, which runs
+    `refine_chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
+    change| per step; `loss_and_grad(actor_params, env_state, key)`: one window's loss and its
+    gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
+    continuing-flight (Huber) and fresh-failure (plain) squared errors and each continuing
+    flight's cost (`vehicle_costs`), without the gradient.
+    All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
+    exported behaviour (`quadjax.policy.networks.deterministic_action`)."""
+    env = refine_env(config, base)
+    optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
+    weight = config.refine_smoothness
+    crash_distance = config.env_config().crash_distance
+
+    def fly(actor_params, env_state, horizon: int, delta: float):
+        """`horizon` closed-loop steps; per step and vehicle: (huber error, squared PWM change, |PWM change|)."""
+        def body(state, _):
+            new = env.step(state, policy(actor_params, state.obs))
+            error = new.pipeline_state.quad.position - new.info["goal"]
+            du = new.pipeline_state.pwm - state.pipeline_state.pwm
+            live = 1.0 - new.done  # the step that ends an episode (and restarts it) is left out
+            dist = jnp.sqrt(jnp.sum(error * error, axis=-1) + 1e-12)
+            return new, (_huber_squared(dist, delta) * live, jnp.sum(du * du, axis=-1) * live,
+                         jnp.sum(jnp.abs(du), axis=-1) * live)
+
+        return jax.lax.scan(body, env_state, None, length=horizon)
+
+    def vehicle_costs(sq, smooth):
+        """Each vehicle's mean cost over the window."""
+        return jnp.mean(sq + weight * smooth, axis=0)
+
+    def continuing_term(costs):
+        """The plain mean of the vehicles' costs, or (`refine_relative_floor` > 0) their mean weighted
+        by 1 / (floor + cost), the weights scaled to mean 1 and held constant."""
+        if not config.refine_relative_floor:
+            return jnp.mean(costs)
+        w = jax.lax.stop_gradient(1.0 / (config.refine_relative_floor + costs))
+        return jnp.sum(w * costs) / jnp.sum(w)
+
+    def window(actor_params, env_state, key):
+        final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine_horizon, config.refine_huber)
+        costs = vehicle_costs(sq, smooth)
+        loss = continuing_term(costs)
+        transient_sq = jnp.zeros(())
+        if config.refine_transient_envs:
+            # Fresh failures, flown through the spin-up; squared error up to the crash distance.
+            fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
+            _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
+            loss = loss + config.refine_transient_weight * jnp.mean(tsq + weight * tsmooth)
+            transient_sq = jnp.mean(tsq)
+        return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq, costs)
+
+    def one(state: RefineState, _):
+        key, sub = jax.random.split(state.key)
+        (loss, (env_state, sq, du, tsq, _)), grads = jax.value_and_grad(window, has_aux=True)(
+            state.actor, state.env_state, sub)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.actor)
+        new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
+                          iterations=state.iterations + 1, key=key)
+        metrics = {"loss": loss, "squared_error": sq, "pwm_change": du}
+        if config.refine_transient_envs:
+            metrics["transient_squared_error"] = tsq
+        return new, metrics
+
+    def init(actor_params, key: jax.Array) -> RefineState:
+        key, reset_key = jax.random.split(key)
+        env_state = env.reset(jax.random.split(reset_key, config.refine_envs))
+        return RefineState(actor=actor_params, opt_state=optimizer.init(actor_params), env_state=env_state,
+                           iterations=jnp.zeros((), jnp.int32), key=key)
+
+    def chunk(state: RefineState) -> tuple[RefineState, dict]:
+        state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    def default_key(key):
+        return jax.random.PRNGKey(0) if key is None else key
+
+    def loss_and_grad(actor_params, env_state, key=None):
+        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, default_key(key))
+        return loss, grads
+
+    def loss_terms(actor_params, env_state, key=None) -> dict:
+        loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, default_key(key))
+        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}
+
+    return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad),
+                   loss_terms=jax.jit(loss_terms))
+
+
+def trainer_refiner(trainer: Any) -> Refiner:
+    """`make_refiner` for a `quadjax.agents.sac.trainer.Trainer`: its task, and its actor's exported behaviour."""
+    def policy(params, obs):
+        return deterministic_action(trainer.actor, params, obs, trainer.obs_mean, trainer.obs_std)
+    return make_refiner(trainer.config, trainer.env, policy)
+
+
+def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, cache: dict | None = None) -> Any:
+    """`actor_params` refined for `steps` steps on the trainer's task, with no evaluation
+    (the caller judges the result, for example by the hover check). `cache` (a dict kept by
+    the caller) holds the compiled refiner between calls."""
+    config = trainer.config
+    cache = {} if cache is None else cache
+    if "refiner" not in cache:
+        cache["refiner"] = trainer_refiner(trainer)
+    refiner = cache["refiner"]
+    state = refiner.init(actor_params, jax.random.PRNGKey(seed + 3_000_017))
+    for _ in range(-(-steps // config.refine_chunk)):
+        state, _ = refiner.chunk(state)
+    return jax.device_get(state.actor)
+
+
+def actor_params_from_policy(policy: Any, init_log_std: float = -1.5) -> dict:
+    """Flax `sac.Actor` parameters holding an exported policy's layers (its log-std head,
+    which the export drops, set to the initial constant)."""
+    layers = list(zip(policy.weights, policy.biases, strict=True))
+    params = {f"Dense_{i}": {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)} for i, (w, b) in enumerate(layers[:-1])}
+    w, b = layers[-1]
+    params["mean"] = {"kernel": jnp.asarray(w), "bias": jnp.asarray(b)}
+    params["log_std"] = {"kernel": jnp.zeros_like(w), "bias": jnp.full(b.shape, init_log_std, np.float32)}
+    return {"params": params}
+
+
+def policy_action_fn(policy: Any) -> Callable[[jax.Array], jax.Array]:
+    """An exported policy's deterministic action tanh(mean) as a traceable function of raw
+    observations, on its own networks and observation scaling (`Policy.__call__` in JAX)."""
+    net = Actor(hidden=tuple(int(w.shape[1]) for w in policy.weights[:-1]))
+    params = actor_params_from_policy(policy)
+    mean, std = jnp.asarray(policy.obs_mean), jnp.asarray(policy.obs_std)
+    return lambda obs: deterministic_action(net, params, obs, mean, std)
+

@@ -1,0 +1,380 @@
+"""End-to-end jitted SAC on vmapped quadrotor environments.
+
+`make_trainer(config)` does the Python-side setup (env, networks, optimisers,
+device mesh) and returns a `Trainer` with three pure, jitted functions:
+
+- `init(key) -> TrainState`: networks, optimisers, replay buffer, env batch;
+- `chunk(state) -> (state, ChunkMetrics)`: `config.chunk_steps` vectorised env
+  steps, each followed by `updates_per_step` gradient updates, as one XLA
+  program (`lax.scan`), with the state donated so buffers are updated in place;
+- `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
+  `config.eval_seconds` long) with the hover check's rmse (`make_evaluator`, which
+  also evaluates actors that another learner trains, such as a distilled student).
+
+Data parallelism: the state is split into `replicated` (parameters, optimiser
+states: identical on every device) and `local` (env batch, replay buffer, keys:
+one shard per device, leading axis = device). `chunk` runs under `shard_map`
+over all `jax.devices()`; each device steps its own environments, samples its
+own share of the batch, and gradients are averaged with `lax.pmean`, so the
+update equals a single-device update on the whole batch. On one device this is
+plain SPMD with no communication.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from quadjax.agents.config import TrainConfig
+from quadjax.agents.sac import losses as sac
+from quadjax.policy.networks import deterministic_action
+from quadjax.sim.params import make_params
+from quadjax.sim.randomization import SPEC_START
+from quadjax.task.env import QuadrotorEnv, observation_normalization
+from quadjax.task.wrappers import wrap_for_training
+
+__all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "make_evaluator", "deterministic_action",
+           "all_finite", "describe_throughput"]
+
+AXIS = "devices"
+
+
+@struct.dataclass
+class Replicated:
+    """Learner state that is the same on every device."""
+
+    actor: Any
+    actor_average: Any
+    """Exponential moving average of the actor's parameters (config.actor_average);
+    the policy that is evaluated and exported. Equal to `actor` when the average is off."""
+    critic: Any
+    target_critic: Any
+    log_alpha: jax.Array
+    actor_opt: Any
+    critic_opt: Any
+    alpha_opt: Any
+    env_steps: jax.Array
+    """Vectorised env steps done so far (all devices step together)."""
+    updates: jax.Array
+    """Gradient updates done so far."""
+
+
+@struct.dataclass
+class Local:
+    """Per-device state; every leaf has a leading device axis."""
+
+    env_state: Any
+    buffer: sac.ReplayBuffer
+    episode_return: jax.Array
+    key: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    """The whole SAC state between chunks: `replicated` on every device, `local` sharded over them."""
+    replicated: Replicated
+    local: Local
+
+
+@struct.dataclass
+class ChunkMetrics:
+    """Means over one chunk (averaged over devices)."""
+
+    q_loss: jax.Array
+    actor_loss: jax.Array
+    alpha: jax.Array
+    entropy: jax.Array
+    q_mean: jax.Array
+    step_reward: jax.Array
+    episode_return: jax.Array
+    """Mean return of the episodes that ended in the chunk (NaN if none ended)."""
+    episodes: jax.Array
+    crashes: jax.Array
+    first_bad_update: jax.Array
+    """Update count at the first non-finite loss or parameter in the chunk, -1 if none."""
+
+
+@dataclasses.dataclass
+class Trainer:
+    """Jitted training functions and the objects they were built from."""
+
+    config: TrainConfig
+    env: QuadrotorEnv
+    actor: sac.Actor
+    critic: sac.Critic
+    mesh: Mesh
+    init: Callable[[jax.Array], TrainState]
+    chunk: Callable[[TrainState], tuple[TrainState, ChunkMetrics]]
+    evaluate: Callable[[Any, jax.Array], dict]
+    obs_mean: jax.Array
+    obs_std: jax.Array
+
+    @property
+    def num_devices(self) -> int:
+        """Devices the batch is sharded over."""
+        return self.mesh.devices.size
+
+    @staticmethod
+    def policy_params(state: TrainState) -> Any:
+        """The actor parameters to evaluate and export (the moving average when on)."""
+        return state.replicated.actor_average
+
+
+def _optimizer(lr: float, clip: float | None, end_fraction: float = 1.0,
+               decay_updates: int = 1) -> optax.GradientTransformation:
+    """Adam, with the learning rate decaying linearly to `end_fraction` of `lr`
+    over `decay_updates` updates (constant when end_fraction is 1)."""
+    schedule = lr if end_fraction == 1.0 else optax.linear_schedule(lr, lr * end_fraction, max(decay_updates, 1))
+    adam = optax.adam(schedule)
+    return optax.chain(optax.clip_by_global_norm(clip), adam) if clip else adam
+
+
+def all_finite(tree: Any) -> jax.Array:
+    """True when every leaf of `tree` is finite (a traced or concrete boolean)."""
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]
+    return jnp.all(jnp.stack(leaves))
+
+
+def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
+    """Build the env, networks and jitted functions for `config` (validated first)."""
+    devices = devices or jax.devices()
+    n_dev = len(devices)
+    config.validate(num_devices=n_dev)
+    mesh = Mesh(np.asarray(devices), (AXIS,))
+
+    randomizer = config.params_randomizer()
+    env = QuadrotorEnv(config.env_config(), make_params(config.param_preset), randomize_params=randomizer)
+    train_env = wrap_for_training(env)
+    actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
+    critic = sac.Critic(hidden=config.critic_hidden)
+    decay_updates = max(config.total_steps - config.learning_starts, 1) * config.updates_per_step
+    actor_opt = _optimizer(config.actor_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
+    critic_opt = _optimizer(config.critic_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
+    alpha_opt = optax.adam(config.alpha_lr)
+    obs_mean, obs_std = observation_normalization(config.obs_error_scale, config.obs_velocity_scale)
+    normalize = lambda o: (o - obs_mean) / obs_std
+
+    n_local = config.num_envs // n_dev
+    batch_local = config.batch_size // n_dev
+    capacity_local = config.buffer_size // n_dev
+    target_entropy = config.resolved_target_entropy
+    gamma, tau, scale = config.gamma, config.tau, config.reward_scale
+
+    # -- init -----------------------------------------------------------------
+    def init(key: jax.Array) -> TrainState:
+        k_actor, k_critic, k_env, k_loop = jax.random.split(key, 4)
+        obs0 = jnp.zeros((1, env.observation_size))
+        actor_params = actor.init(k_actor, obs0)
+        critic_params = critic.init(k_critic, obs0, jnp.zeros((1, env.action_size)))
+        log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+        replicated = Replicated(
+            actor=actor_params, actor_average=actor_params, critic=critic_params, target_critic=critic_params,
+            log_alpha=log_alpha,
+            actor_opt=actor_opt.init(actor_params), critic_opt=critic_opt.init(critic_params),
+            alpha_opt=alpha_opt.init(log_alpha), env_steps=jnp.zeros((), jnp.int32),
+            updates=jnp.zeros((), jnp.int32),
+        )
+
+        def local_init(k_env, k_loop):
+            env_state = train_env.reset(jax.random.split(k_env, n_local))
+            return Local(env_state=env_state,
+                         buffer=sac.buffer_init(capacity_local, env.observation_size, env.action_size),
+                         episode_return=jnp.zeros(n_local, jnp.float32), key=k_loop)
+
+        local = jax.vmap(local_init)(jax.random.split(k_env, n_dev), jax.random.split(k_loop, n_dev))
+        return TrainState(replicated=replicated, local=local)
+
+    # -- one gradient update (per device, gradients averaged over devices) ------
+    def update(rep: Replicated, batch: sac.Transition, key: jax.Array):
+        k_next, k_pi = jax.random.split(key)
+        alpha = jnp.exp(rep.log_alpha)
+
+        mean_n, log_std_n = actor.apply(rep.actor, normalize(batch.next_obs))
+        next_action, next_logp = sac.tanh_gaussian(mean_n, log_std_n).sample_and_log_prob(seed=k_next)
+        next_q = critic.apply(rep.target_critic, normalize(batch.next_obs), next_action)
+        target = sac.critic_target(batch.reward, batch.terminal, next_q, next_logp, alpha, gamma)
+
+        def q_loss_fn(cp):
+            q = critic.apply(cp, normalize(batch.obs), batch.action)
+            return sac.critic_loss(q, target), q
+
+        (q_loss, q), q_grads = jax.value_and_grad(q_loss_fn, has_aux=True)(rep.critic)
+        q_grads = jax.lax.pmean(q_grads, AXIS)
+        c_updates, critic_opt_state = critic_opt.update(q_grads, rep.critic_opt, rep.critic)
+        critic_params = optax.apply_updates(rep.critic, c_updates)
+
+        def pi_loss_fn(ap):
+            mean, log_std = actor.apply(ap, normalize(batch.obs))
+            action, logp = sac.tanh_gaussian(mean, log_std).sample_and_log_prob(seed=k_pi)
+            q_pi = critic.apply(critic_params, normalize(batch.obs), action)
+            return sac.actor_loss(logp, q_pi, alpha), logp
+
+        (pi_loss, logp), pi_grads = jax.value_and_grad(pi_loss_fn, has_aux=True)(rep.actor)
+        pi_grads = jax.lax.pmean(pi_grads, AXIS)
+        a_updates, actor_opt_state = actor_opt.update(pi_grads, rep.actor_opt, rep.actor)
+        actor_params = optax.apply_updates(rep.actor, a_updates)
+
+        al_loss, al_grad = jax.value_and_grad(sac.alpha_loss)(rep.log_alpha, logp, target_entropy)
+        al_grad = jax.lax.pmean(al_grad, AXIS)
+        al_updates, alpha_opt_state = alpha_opt.update(al_grad, rep.alpha_opt, rep.log_alpha)
+        log_alpha = optax.apply_updates(rep.log_alpha, al_updates)
+
+        actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.actor_average)
+                         if config.actor_average > 0 else actor_params)
+        new = rep.replace(
+            actor=actor_params, actor_average=actor_average, critic=critic_params,
+            target_critic=sac.polyak_update(rep.target_critic, critic_params, tau), log_alpha=log_alpha,
+            actor_opt=actor_opt_state, critic_opt=critic_opt_state, alpha_opt=alpha_opt_state,
+            updates=rep.updates + 1,
+        )
+        stats = jnp.stack([q_loss, pi_loss, alpha, -jnp.mean(logp), jnp.mean(q)])
+        return new, jax.lax.pmean(stats, AXIS)
+
+    # -- one vectorised env step followed by K updates -------------------------
+    def env_step(carry, _):
+        rep, loc, acc = carry
+        key, k_act, k_rand, k_mask, k_upd = jax.random.split(loc.key, 5)
+        obs = loc.env_state.obs
+
+        mean, log_std = actor.apply(rep.actor, normalize(obs))
+        policy_action = sac.tanh_gaussian(mean, log_std).sample(seed=k_act)
+        random_action = jax.random.uniform(k_rand, policy_action.shape, minval=-1.0, maxval=1.0)
+        explore = jax.random.uniform(k_mask, (n_local, 1)) < config.random_action_prob
+        warmup = rep.env_steps < config.learning_starts
+        # A warm-started run fills its buffer with its own (already flying) policy's actions.
+        random_warmup = warmup if config.init_from is None else jnp.zeros((), bool)
+        action = jnp.where(jnp.logical_or(explore, random_warmup), random_action, policy_action)
+
+        next_state = train_env.step(loc.env_state, action)
+        transition = sac.Transition(
+            obs=obs, action=action, reward=next_state.reward * scale,
+            next_obs=next_state.info["final_obs"], terminal=next_state.info["crashed"],
+        )
+        buffer = sac.buffer_insert(loc.buffer, transition)
+
+        # Episode bookkeeping (returns are unscaled rewards).
+        ret = loc.episode_return + next_state.reward
+        done = next_state.done
+        acc = {
+            "return_sum": acc["return_sum"] + jnp.sum(ret * done),
+            "episodes": acc["episodes"] + jnp.sum(done),
+            "crashes": acc["crashes"] + jnp.sum(next_state.info["crashed"]),
+            "reward_sum": acc["reward_sum"] + jnp.sum(next_state.reward),
+            **{k: v for k, v in acc.items() if k not in ("return_sum", "episodes", "crashes", "reward_sum")},
+        }
+        loc = loc.replace(env_state=next_state, buffer=buffer, episode_return=ret * (1.0 - done), key=key)
+
+        def do_updates(rep):
+            def one(rep, k):
+                batch = sac.buffer_sample(buffer, k, batch_local)
+                return update(rep, batch, k)
+            return jax.lax.scan(one, rep, jax.random.split(k_upd, config.updates_per_step))
+
+        def skip(rep):
+            return rep, jnp.zeros((config.updates_per_step, 5), jnp.float32)
+
+        rep, stats = jax.lax.cond(warmup, skip, do_updates, rep)
+        ok = jnp.logical_and(jnp.all(jnp.isfinite(stats)), all_finite((rep.actor, rep.critic, rep.log_alpha)))
+        first_bad = jnp.where((acc["first_bad"] < 0) & ~ok, rep.updates, acc["first_bad"])
+        acc = {**acc, "stats_sum": acc["stats_sum"] + jnp.sum(stats, axis=0),
+               "stat_count": acc["stat_count"] + jnp.where(warmup, 0, config.updates_per_step),
+               "first_bad": first_bad}
+        rep = rep.replace(env_steps=rep.env_steps + 1)
+        return (rep, loc, acc), None
+
+    def local_chunk(rep: Replicated, loc: Local):
+        loc = jax.tree.map(lambda x: x[0], loc)  # drop the device axis of this shard
+        zero = jnp.zeros((), jnp.float32)
+        acc = {"return_sum": zero, "episodes": zero, "crashes": zero, "reward_sum": zero,
+               "stats_sum": jnp.zeros(5, jnp.float32), "stat_count": jnp.zeros((), jnp.int32),
+               "first_bad": jnp.asarray(-1, jnp.int32)}
+        (rep, loc, acc), _ = jax.lax.scan(env_step, (rep, loc, acc), None, length=config.chunk_steps)
+        sums = jax.lax.psum(jnp.stack([acc["return_sum"], acc["episodes"], acc["crashes"], acc["reward_sum"]]),
+                            AXIS)
+        stats = acc["stats_sum"] / jnp.maximum(acc["stat_count"], 1)
+        nan = jnp.asarray(jnp.nan, jnp.float32)
+        metrics = ChunkMetrics(
+            q_loss=stats[0], actor_loss=stats[1], alpha=stats[2], entropy=stats[3], q_mean=stats[4],
+            step_reward=sums[3] / (config.chunk_steps * config.num_envs),
+            episode_return=jnp.where(sums[1] > 0, sums[0] / jnp.maximum(sums[1], 1.0), nan),
+            episodes=sums[1], crashes=sums[2], first_bad_update=jax.lax.pmax(acc["first_bad"], AXIS),
+        )
+        return rep, jax.tree.map(lambda x: x[None], loc), metrics
+
+    rep_spec = PartitionSpec()
+    loc_spec = PartitionSpec(AXIS)
+    sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec),
+                                  out_specs=(rep_spec, loc_spec, rep_spec), check_vma=False)
+
+    def chunk(state: TrainState) -> tuple[TrainState, ChunkMetrics]:
+        rep, loc, metrics = sharded_chunk(state.replicated, state.local)
+        return TrainState(replicated=rep, local=loc), metrics
+
+    shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
+    jit_init = jax.jit(init, out_shardings=shardings)
+    jit_chunk = jax.jit(chunk, donate_argnums=0)
+
+    evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
+    return Trainer(config=config, env=env, actor=actor, critic=critic, mesh=mesh, init=jit_init,
+                   chunk=jit_chunk, evaluate=evaluate, obs_mean=obs_mean, obs_std=obs_std)
+
+
+def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
+                   obs_std: jax.Array) -> Callable[[Any, jax.Array], dict]:
+    """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval_envs`
+    deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
+    episode each, `config.eval_seconds` long, from the SPEC section 5 seeds with `env`'s
+    rotors, wind and vehicles (its `randomize_params`) and `config.eval_trajectory`'s goal;
+    returns the mean return, the crashes and the mean and worst rmse over t >= 5 s (inf
+    for a crashed flight)."""
+    eval_steps = int(round(config.eval_seconds / float(env.params.dt)))
+    # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
+    spec = SPEC_START
+    eval_config = dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
+                                      tilt_deg=(spec.tilt_min_deg, spec.tilt_max_deg), body_rate_max=spec.body_rate_max,
+                                      velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise,
+                                      crash_penalty_steps=None)
+    eval_env = QuadrotorEnv(eval_config, env.params, randomize_params=env.randomize_params)
+
+    def evaluate(actor_params, key: jax.Array) -> dict:
+        states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval_envs))
+
+        def body(carry, _):
+            state, active, ret, err_sq, count = carry
+            action = deterministic_action(actor, actor_params, state.obs, obs_mean, obs_std)
+            new = jax.vmap(eval_env.step)(state, action)
+            t = new.pipeline_state.step.astype(jnp.float32) * env.params.dt
+            in_window = (t >= 5.0) & (active > 0)
+            ret = ret + new.reward * active
+            err_sq = err_sq + jnp.where(in_window, new.metrics["distance"] ** 2, 0.0)
+            count = count + in_window
+            return (new, active * (1.0 - new.done), ret, err_sq, count), new.info["crashed"] * active
+
+        init_carry = (states, jnp.ones(config.eval_envs), jnp.zeros(config.eval_envs),
+                      jnp.zeros(config.eval_envs), jnp.zeros(config.eval_envs))
+        (_, _, ret, err_sq, count), crashed = jax.lax.scan(body, init_carry, None,
+                                                          length=eval_env.config.episode_length)
+        crashed = jnp.max(crashed, axis=0)
+        rmse = jnp.sqrt(err_sq / jnp.maximum(count, 1))
+        rmse = jnp.where(crashed > 0, jnp.inf, rmse)
+        return {"eval_return": jnp.mean(ret), "eval_crashes": jnp.sum(crashed),
+                "eval_rmse_mean": jnp.mean(rmse), "eval_rmse_worst": jnp.max(rmse)}
+
+    return jax.jit(evaluate)
+
+
+def describe_throughput(config: TrainConfig, seconds: float) -> dict[str, float]:
+    """env-steps/s and updates/s of one chunk that took `seconds`."""
+    env_steps = config.chunk_steps * config.num_envs
+    updates = config.chunk_steps * config.updates_per_step
+    return {"env_steps_per_s": env_steps / seconds, "updates_per_s": updates / seconds} if seconds > 0 else {
+        "env_steps_per_s": math.nan, "updates_per_s": math.nan}

@@ -1,0 +1,3 @@
+"""Training runs on disk: the host loop that trains, evaluates, exports and refines into a run
+directory (`training`), checkpoints (`checkpoint`), loading a policy from a file, run
+directory or checkpoint (`loading`) and training-curve plots (`plots`)."""

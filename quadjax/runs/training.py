@@ -1,0 +1,320 @@
+"""The host training loop: `train()` trains (or resumes) a SAC policy into a run directory,
+evaluating, checkpointing and exporting between jitted chunks, and `refine_run()` refines a
+policy through the simulator into one. The command is `python -m quadjax.train`
+(`quadjax.cli.train`).
+
+Each run writes to its own directory: `config.json` (the resolved config),
+`metrics.csv` (one row per chunk), TensorBoard events in `tb/`, PNG plots of
+the training curves, `checkpoint.msgpack` (atomic, the whole training state)
+`policy.npz` (the exported policy, SPEC section 6, at the last checkpoint) and
+`best_policy.npz` (the policy of the best evaluation so far: fewest crashes,
+then lowest worst-seed rmse; SAC's policies fluctuate from one evaluation to
+the next) with its networks in `best_networks.msgpack` (a warm start for
+another run: `init_from`), and with `refine_iterations > 0`
+`refined_policy.npz` (that policy refined through the simulator,
+`quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
+moment resumes from its last checkpoint (`train(run_dir=..., resume=True)`, or
+`--resume`), with nothing lost or duplicated in `metrics.csv`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+from flax import serialization
+from tqdm.auto import tqdm
+
+from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
+from quadjax.agents.refine import trainer_refiner
+from quadjax.agents.sac.trainer import Trainer, all_finite, describe_throughput, make_trainer
+from quadjax.policy.export import export_policy
+from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
+from quadjax.runs.plots import plot_training_curves
+
+__all__ = ["train", "refine_run", "TrainingDiverged", "METRIC_FIELDS", "REFINE_FIELDS"]
+
+METRIC_FIELDS = [
+    "chunk", "env_steps", "transitions", "updates", "wall_time_s", "episode_return", "episodes", "crashes",
+    "step_reward", "alpha", "q_loss", "actor_loss", "entropy", "q_mean", "env_steps_per_s", "updates_per_s",
+    "eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst",
+]
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or parameter became NaN or inf; the last good checkpoint is kept."""
+
+
+def _run_dir(config: TrainConfig) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(config.run_root) / f"{config.name}-seed{config.seed}-{stamp}"
+    path, i = base, 1
+    while path.exists():
+        path, i = Path(f"{base}-{i}"), i + 1
+    return path
+
+
+def _read_rows(path: Path, before_chunk: int) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [row for row in csv.DictReader(f) if int(row["chunk"]) < before_chunk]
+
+
+def _write_rows(path: Path, rows: list[dict], fields: list[str] = METRIC_FIELDS) -> None:
+    """Rewrite a CSV log whole, atomically (temp file, then rename)."""
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+
+
+def _append_row(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+EVAL_FIELDS = ("eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst")
+
+
+def _rank(row: dict) -> tuple[float, float, float]:
+    """Order of evaluations, best first: fewest crashes, then lowest worst-seed rmse (inf
+    when a seed crashed), then highest return."""
+    return (float(row["eval_crashes"]), float(row["eval_rmse_worst"]), -float(row["eval_return"]))
+
+
+def _is_better(row: dict, best: dict | None) -> bool:
+    """Whether an evaluated row beats `best` (None: any evaluated row does), by `_rank`."""
+    try:
+        rank = _rank(row)
+    except (KeyError, TypeError, ValueError):  # no evaluation in this row
+        return False
+    if any(math.isnan(x) for x in rank):
+        return False
+    return best is None or rank < _rank(best)
+
+
+def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -> None:
+    """Export the policy of `state` (or the given actor parameters) with the run's metadata."""
+    params = trainer.env.params
+    actor_params = trainer.policy_params(state) if actor_params is None else actor_params
+    export_policy(path, actor_params, trainer.obs_mean, trainer.obs_std,
+                  action_scale=trainer.env.config.action_scale, w_max=float(params.w_max),
+                  u_hover=float(params.u_hover), preset=trainer.config.param_preset,
+                  metadata={"train_preset": trainer.config.name, "seed": trainer.config.seed, **extra})
+
+
+def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, resume: bool = False,
+          progress: bool = True, stop_after_chunks: int | None = None) -> Path:
+    """Run (or resume) training; returns the run directory.
+
+    `resume=True` continues the run in `run_dir` from its checkpoint (its own
+    config.json is used). `stop_after_chunks` ends the call early (for tests
+    and for splitting long runs); the run can be resumed later."""
+    if resume:
+        if run_dir is None:
+            raise ValueError("resume needs the run directory")
+        run_dir = Path(run_dir)
+        if not (run_dir / "config.json").exists():
+            raise ValueError(f"{run_dir} is not a quadjax run directory (no config.json)")
+        config = TrainConfig.load(run_dir / "config.json")
+    else:
+        config = config or load_preset(DEFAULT_PRESET)
+    trainer = make_trainer(config)  # validates the config before compiling anything
+    run_dir = Path(run_dir) if run_dir is not None else _run_dir(config)
+    ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
+    best_path = run_dir / "best_policy.npz"
+
+    state = trainer.init(jax.random.PRNGKey(config.seed))
+    start_chunk = 0
+    if resume and ckpt_path.exists():
+        restored, start_chunk = load_checkpoint(ckpt_path, state)
+        state = jax.device_put(restored, jax.tree.map(lambda x: x.sharding, state))
+        _write_rows(csv_path, _read_rows(csv_path, start_chunk))  # drop rows the checkpoint does not cover
+    elif resume:
+        _write_rows(csv_path, [])
+    else:
+        if config.init_from:
+            state = warm_start(state, config.init_from)  # fails before the run directory exists
+        run_dir.mkdir(parents=True, exist_ok=False)
+        config.save(run_dir / "config.json")
+
+    tb = None
+    if config.tensorboard:
+        from tensorboardX import SummaryWriter
+        tb = SummaryWriter(str(run_dir / "tb"), purge_step=start_chunk * config.chunk_steps or None)
+
+    bar = None
+    if progress:
+        bar = tqdm(total=config.num_chunks * config.chunk_steps * config.num_envs, initial=start_chunk *
+                   config.chunk_steps * config.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
+                   desc=config.name)
+    rows = _read_rows(csv_path, start_chunk)
+    best = None
+    for previous in rows:
+        best = previous if _is_better(previous, best) else best
+    t_start = time.perf_counter()
+    elapsed_before = float(rows[-1]["wall_time_s"]) if rows else 0.0
+    end_chunk = config.num_chunks if stop_after_chunks is None else min(config.num_chunks,
+                                                                        start_chunk + stop_after_chunks)
+    eval_key = jax.random.PRNGKey(config.seed + 1_000_003)
+    try:
+        for chunk in range(start_chunk, end_chunk):
+            t0 = time.perf_counter()
+            state, metrics = trainer.chunk(state)
+            metrics = jax.device_get(metrics)
+            seconds = time.perf_counter() - t0
+            rep = state.replicated
+            if int(metrics.first_bad_update) >= 0:
+                raise TrainingDiverged(
+                    f"non-finite loss or parameter at gradient update {int(metrics.first_bad_update)} "
+                    f"(chunk {chunk}, env steps {chunk * config.chunk_steps}-{(chunk + 1) * config.chunk_steps}); "
+                    f"training stopped, the last good checkpoint is kept at {ckpt_path}")
+            row: dict[str, Any] = {
+                "chunk": chunk, "env_steps": int(rep.env_steps),
+                "transitions": int(rep.env_steps) * config.num_envs, "updates": int(rep.updates),
+                "wall_time_s": round(elapsed_before + time.perf_counter() - t_start, 3),
+                "episode_return": float(metrics.episode_return), "episodes": int(metrics.episodes),
+                "crashes": int(metrics.crashes), "step_reward": float(metrics.step_reward),
+                "alpha": float(metrics.alpha), "q_loss": float(metrics.q_loss),
+                "actor_loss": float(metrics.actor_loss), "entropy": float(metrics.entropy),
+                "q_mean": float(metrics.q_mean), **describe_throughput(config, seconds),
+            }
+            last = chunk == config.num_chunks - 1
+            if config.eval_every and ((chunk + 1) % config.eval_every == 0 or last):
+                ev = jax.device_get(trainer.evaluate(trainer.policy_params(state), jax.random.fold_in(eval_key, chunk)))
+                row.update({k: float(v) for k, v in ev.items()})
+                if _is_better(row, best):
+                    best = row
+                    _export(trainer, state, best_path, {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
+                                                        **{k: row[k] for k in EVAL_FIELDS}})
+                    save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --init_from
+            _append_row(csv_path, row)
+            if tb is not None:
+                for key, value in row.items():
+                    if key != "chunk" and value is not None and math.isfinite(float(value)):
+                        tb.add_scalar(key, float(value), int(rep.env_steps))
+            if bar is not None:
+                bar.update(config.chunk_steps * config.num_envs)
+                bar.set_postfix(ret=f"{row['episode_return']:.1f}", alpha=f"{row['alpha']:.3f}",
+                                upd_s=f"{row['updates_per_s']:.0f}")
+            if (chunk + 1) % config.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
+                save_checkpoint(ckpt_path, state, chunk + 1)
+                counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
+                _export(trainer, state, policy_path, counts)
+                if config.policy_snapshots:
+                    _export(trainer, state, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
+                plot_training_curves(csv_path, run_dir / "training_curves.png")
+        if bar is not None:
+            bar.close()
+            bar = None
+        if end_chunk == config.num_chunks and config.refine_iterations > 0:
+            best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
+            source = best if best is not None else {"env_steps": int(state.replicated.env_steps),
+                                                    "updates": int(state.replicated.updates)}
+            refine_run(trainer, run_dir, trainer.policy_params(state) if best_actor is None else best_actor,
+                       progress=progress, metadata={"env_steps": int(source["env_steps"]),
+                                                    "updates": int(source["updates"])})
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; resume with: python -m quadjax.train --resume {run_dir}", file=sys.stderr)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        if tb is not None:
+            tb.close()
+    return run_dir
+
+
+REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "transient_squared_error", "pwm_change",
+                 *EVAL_FIELDS]
+
+
+def _best_actor(run_dir: Path, trainer, state) -> Any:
+    """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
+    saved = serialization.msgpack_restore((run_dir / "best_networks.msgpack").read_bytes())["state"]["replicated"]
+    template = jax.device_get(trainer.policy_params(state))
+    field = "actor_average" if "actor_average" in saved else "actor"
+    return serialization.from_state_dict(template, saved[field])
+
+
+def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: bool = True,
+               iterations: int | None = None, metadata: dict | None = None) -> Path:
+    """Refine `actor_params` through the simulator (`quadjax.agents.refine`), evaluating every
+    `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
+    `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
+    the starting policy included, so refining never exports a worse-evaluated policy; and
+    `refine_last_policy.npz`, the last iterate (on a task where some evaluation vehicles
+    cannot be saved, the crash count stalls and the best stays early: judge the last one with
+    `quadjax.report.scenarios`); with `refine_keep_evaluated`, every evaluated iterate in
+    `refine_policies/`. `metadata`
+    (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
+    config = trainer.config
+    iterations = config.refine_iterations if iterations is None else iterations
+    refiner = trainer_refiner(trainer)
+    eval_key = jax.random.PRNGKey(config.seed + 2_000_003)  # the same seeds for every evaluation
+    csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
+
+    def evaluate(params) -> dict:
+        return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+
+    def export(path: Path, row: dict, params: Any) -> None:
+        """`params` as a policy file whose metadata is `row`'s iteration and evaluation."""
+        _export(trainer, None, path, {**(metadata or {}), "refine_iterations": int(row["iteration"]),
+                                      **{k: row[k] for k in EVAL_FIELDS if k in row}}, actor_params=params)
+
+    t0 = time.perf_counter()
+    best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
+    best_params, rows = actor_params, [best]
+    state = refiner.init(actor_params, jax.random.PRNGKey(config.seed + 3_000_017))
+    n_chunks = math.ceil(iterations / config.refine_chunk)
+    bar = None
+    if progress:
+        bar = tqdm(total=n_chunks * config.refine_chunk, unit="it", dynamic_ncols=True, desc=f"{config.name} refine")
+    try:
+        for c in range(n_chunks):
+            state, metrics = refiner.chunk(state)
+            row: dict[str, Any] = {"iteration": int(state.iterations), **{k: float(v) for k, v in
+                                                                           jax.device_get(metrics).items()}}
+            # A non-finite actor flies nothing but crashes, whose steps the loss leaves out: check both.
+            if not (math.isfinite(row["loss"]) and bool(all_finite(state.actor))):
+                export(out, best, best_params)
+                raise TrainingDiverged(f"refinement became non-finite (loss {row['loss']} or the actor's "
+                                       f"parameters) by iteration {row['iteration']}; {out} holds its best "
+                                       f"evaluation before that (iteration {best['iteration']})")
+            if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
+                row.update(evaluate(state.actor))
+                if config.refine_keep_evaluated:
+                    (run_dir / "refine_policies").mkdir(exist_ok=True)
+                    export(run_dir / "refine_policies" / f"iteration_{row['iteration']}.npz", row,
+                           jax.device_get(state.actor))
+                if _is_better(row, best):
+                    best, best_params = row, jax.device_get(state.actor)
+            row["wall_time_s"] = round(time.perf_counter() - t0, 3)
+            rows.append(row)
+            _write_rows(csv_path, rows, REFINE_FIELDS)  # an interrupted refinement keeps its log
+            if bar is not None:
+                bar.update(config.refine_chunk)
+                bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",
+                                best=f"{best['eval_rmse_worst']:.3f}m")
+    finally:
+        if bar is not None:
+            bar.close()
+    if best["eval_crashes"] > 0:
+        print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
+              f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
+    export(out, best, best_params)
+    export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor))
+    return out
+
