@@ -150,7 +150,10 @@ class Policy:
         obs = np.asarray(obs, np.float32)
         if obs.shape[-1:] != (OBS_SIZE,) or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape (22,) or (N, 22), got {obs.shape}")
-        x = (obs - self.obs_mean) / self.obs_std
+        # Each observation is one (1, 22) row through every layer, batch or not: a stacked matmul
+        # runs the same BLAS call per row, so pi(obs)[i] == pi(obs[i]) bit for bit (a (N, 22)
+        # product takes another kernel than a single row and differs in the last bits).
+        x = ((obs - self.obs_mean) / self.obs_std)[..., None, :]
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             x = np.maximum(x @ w + b, 0.0)
-        return np.tanh(x @ self.weights[-1] + self.biases[-1]).astype(np.float32)
+        return np.tanh(x @ self.weights[-1] + self.biases[-1])[..., 0, :].astype(np.float32)
