@@ -284,6 +284,26 @@ def test_crash_terminates_with_a_penalty_never_better_than_surviving(flight):
     assert np.isfinite(out.reward).all()
 
 
+def test_the_crash_penalty_is_one_constant_whatever_the_steps_left():
+    """SPEC section 4: the observation has no clock and time limits are bootstrapped, so a crash
+    costs the same at every step of the episode, at least worst_step / (1 - gamma) (gamma 0.99)."""
+    _, s0 = _key_with_failed_rotor(2)
+    quad = s0.pipeline_state.quad
+    far = quad.replace(position=quad.position + jnp.array([10.0, 0.0, 0.0], quad.position.dtype))
+    step = jax.jit(ENV.step)
+    rewards = []
+    for k in (0, T // 2, T - 2):  # early, midway, and one step before the time limit
+        s = s0.replace(pipeline_state=s0.pipeline_state.replace(
+            quad=far, step=jnp.asarray(k, s0.pipeline_state.step.dtype)))
+        out = step(s, jnp.zeros(4))
+        assert float(out.info["crashed"]) == 1.0 and float(out.info["truncation"]) == 0.0
+        rewards.append(float(out.reward))
+    cfg = ENV.config
+    assert rewards == [rewards[0]] * 3, rewards
+    assert rewards[0] == pytest.approx(cfg.worst_step_reward * (1 + cfg.crash_penalty_steps))
+    assert rewards[0] <= cfg.worst_step_reward / (1 - 0.99) * (1 - 1e-6)
+
+
 def test_nonfinite_state_is_done_with_finite_obs_and_reward():
     s0 = reset(ENV, jax.random.PRNGKey(3))
     quad = s0.pipeline_state.quad

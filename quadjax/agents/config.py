@@ -92,8 +92,8 @@ class TrainConfig:
     paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
     c1 c2 per metre): a training choice; evaluation metrics do not use the reward."""
     crash_penalty_steps: int | None = None
-    """Worst-case steps charged on a crash; None: ceil(1 / (1 - gamma)), which
-    makes a crash cost more than any discounted future of staying airborne."""
+    """A crash costs the worst step reward times (1 + this), the same at every step (SPEC section 4);
+    None: ceil(1 / (1 - gamma)), so a crash costs more than any discounted future of staying airborne."""
 
     # -- SAC ------------------------------------------------------------------
     obs_error_scale: float = 1.0

@@ -13,8 +13,9 @@ first draw of each slot forever).
 Episode rules: the episode is *truncated* at `episode_length` steps or when the
 maneuver ends (land); it *terminates* on a crash (non-finite state, or goal
 error above `crash_distance`). Because every reward is negative, a crash pays
-a penalty equal to the worst possible reward of every step it skipped, so
-crashing never earns more than staying in the air (SPEC section 4).
+a constant penalty, `worst_step_reward * (1 + crash_penalty_steps)`: at least the
+worst discounted future of staying in the air, and the same at every step, since
+the observation has no clock and time limits are bootstrapped (SPEC section 4).
 `state.info["truncation"]` is 1 on time-limit ends (bootstrap through them).
 With `episode_length=None` the env has no time limit of its own and Brax's
 `EpisodeWrapper` can impose one.
@@ -96,7 +97,7 @@ class EnvConfig:
     episode_length: int | None = 1000
     """Steps per episode: 1000 (10 s) for training, 4000 (40 s) for evaluation.
     None: no time limit of the env's own, for Brax's EpisodeWrapper to impose one
-    (it reports the truncation); crash_penalty_steps must then be set."""
+    (it reports the truncation)."""
     tilt_deg: tuple[float, float] = (1.25, 5.0)
     """Initial tilt (deg) about a uniformly random axis (SPEC section 5 seeds)."""
     body_rate_max: float = 0.25
@@ -116,8 +117,10 @@ class EnvConfig:
     """c2 of the reward (1/m)."""
     reward_smoothness_divisor: float = 10.0
     """c3 of the reward (PWM units)."""
-    crash_penalty_steps: int | None = None
-    """Steps of worst-case reward charged on a crash; None: all remaining steps."""
+    crash_penalty_steps: int = 100
+    """A crash is charged `worst_step_reward * (1 + crash_penalty_steps)`, a constant (SPEC
+    section 4: it must not depend on the steps left). 100 = 1 / (1 - 0.99) meets SPEC's bound
+    worst_step / (1 - gamma) for a discount up to 0.99; the trainer sets ceil(1 / (1 - gamma))."""
     pwm_clip_gradient: float = 0.0
     """Derivative the PWM clip to [0, 1] passes where it clips (its values are unchanged). 0 is
     the exact derivative. Refinement may leak a little: a rotor held at 0 or 1 then still
@@ -141,9 +144,6 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.wind_range must satisfy 0 <= low <= high, got {self.wind_range}")
         if self.episode_length is not None and self.episode_length < 1:
             raise ValueError(f"EnvConfig.episode_length must be >= 1 or None, got {self.episode_length}")
-        if self.episode_length is None and self.crash_penalty_steps is None:
-            raise ValueError("EnvConfig.crash_penalty_steps must be set when episode_length is None "
-                             "(a crash is charged for the steps it skips, which then have no limit)")
         t0, t1 = self.tilt_deg
         if not (0.0 <= t0 <= t1 <= 180.0):
             raise ValueError(f"EnvConfig.tilt_deg must satisfy 0 <= low <= high <= 180, got {self.tilt_deg}")
@@ -167,8 +167,8 @@ class EnvConfig:
         for name in ("body_rate_max", "velocity_max", "reward_distance_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"EnvConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.crash_penalty_steps is not None and self.crash_penalty_steps < 0:
-            raise ValueError(f"EnvConfig.crash_penalty_steps must be >= 0 or None, got {self.crash_penalty_steps}")
+        if not isinstance(self.crash_penalty_steps, int) or self.crash_penalty_steps < 0:
+            raise ValueError(f"EnvConfig.crash_penalty_steps must be an integer >= 0, got {self.crash_penalty_steps!r}")
 
     @property
     def start(self) -> StartDistribution:
@@ -402,12 +402,8 @@ class QuadrotorEnv(Env):
         time_up = t_next >= trajectories.end_time(info["trajectory"]) - 0.5 * params.dt
         if cfg.episode_length is not None:
             time_up = jnp.logical_or(time_up, step >= cfg.episode_length)
-            remaining = jnp.maximum(cfg.episode_length - step, 0).astype(jnp.float32)
-            if cfg.crash_penalty_steps is not None:
-                remaining = jnp.minimum(remaining, float(cfg.crash_penalty_steps))
-        else:
-            remaining = jnp.asarray(float(cfg.crash_penalty_steps), jnp.float32)
-        crash_reward = cfg.worst_step_reward * (1.0 + remaining)
+        # Markov: the same at every step, whatever the steps left (SPEC section 4).
+        crash_reward = jnp.float32(cfg.worst_step_reward * (1.0 + cfg.crash_penalty_steps))
         r = jnp.where(crashed, crash_reward, r)
         r = jnp.where(jnp.abs(r) < jnp.inf, r, crash_reward)
         done = jnp.logical_or(crashed, time_up)

@@ -341,8 +341,7 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
     spec = SPEC_START
     eval_config = dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
                                       tilt_deg=(spec.tilt_min_deg, spec.tilt_max_deg), body_rate_max=spec.body_rate_max,
-                                      velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise,
-                                      crash_penalty_steps=None)
+                                      velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise)
     eval_env = QuadrotorEnv(eval_config, env.params, randomize_params=env.randomize_params)
 
     def evaluate(actor_params, key: jax.Array) -> dict:
