@@ -5,7 +5,7 @@
     python benchmarks/peers.py --throughput_only              # environment throughput table only
     python benchmarks/peers.py --tiny --budget_minutes 0.2    # plumbing only (tiny nets, 2-seed 1 s check)
 
-The task: the default preset's (`train/paper_hover.toml`) training env, `TrainConfig.env_config()`
+The task: the default preset's (`train/paper_hover.toml`) training env, `TrainConfig.task`
 (rotor 1 fails while hovering, 10 s episodes, the preset's crash penalty and perturbations),
 for every trainer. The check: SPEC section 5 `hover`, evaluated exactly as the trainer's
 benchmark does: `quadjax.rollout.evaluation.hover_check` on a `quadjax.inference.Policy` (NumPy),
@@ -80,10 +80,10 @@ REFINE_MAX_CRASHES = 3
 TINY = dict(brax=dict(num_envs=4, batch_size=16, grad_updates_per_step=1, min_replay_size=16, max_replay_size=4096,
                       hidden_layer_sizes=(8, 8), num_eval_envs=2, epoch_steps=4),
             sb3=dict(learning_starts=20, batch_size=16, buffer_size=10_000, net_arch=(8, 8)),
-            quadjax=dict(num_envs=8, chunk_steps=5, updates_per_step=1, batch_size=16, buffer_size=4096,
-                         learning_starts=1, actor_hidden=(8, 8), critic_hidden=(8, 8, 8), refine_iterations=2,
-                         refine_chunk=1, refine_envs=4, refine_horizon=5,
-                         refine_transient_envs=0))
+            quadjax={"sac.num_envs": 8, "run.chunk_steps": 5, "sac.updates_per_step": 1, "sac.batch_size": 16,
+                     "sac.buffer_size": 4096, "sac.learning_starts": 1, "sac.actor_hidden": (8, 8),
+                     "sac.critic_hidden": (8, 8, 8), "refine.iterations": 2, "refine.chunk": 1, "refine.envs": 4,
+                     "refine.horizon": 5, "refine.transient_envs": 0})
 
 
 # ============================================================================ worker side
@@ -146,8 +146,8 @@ class _Clock:
 def _task_config(tiny: bool):
     from quadjax.agents.config import load_preset
 
-    config = load_preset("paper_hover").replace(total_steps=10**9, eval_every=0, tensorboard=False)
-    return config.replace(**TINY["quadjax"]) if tiny else config
+    config = load_preset("paper_hover").replace(**{"run.total_steps": 10**9, "eval.every": 0, "run.tensorboard": False})
+    return config.with_overrides(TINY["quadjax"]) if tiny else config
 
 
 def _policy(weights, biases, obs_mean, obs_std, source: str):
@@ -173,7 +173,7 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
     config = _task_config(spec["tiny"])
     refiner_cache: dict = {}
     trainer = make_trainer(config)
-    state = trainer.init(jax.random.PRNGKey(config.seed))
+    state = trainer.init(jax.random.PRNGKey(config.run.seed))
     jax.block_until_ready(state)
     tmp, chunks, chunk_s = tempfile.mkdtemp(), 0, []
     while True:
@@ -187,25 +187,25 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
                 return Policy.load(export_policy(
                     f"{tmp}/policy.npz", actor, trainer.obs_mean, trainer.obs_std, action_scale=0.15,
                     w_max=float(trainer.env.params.w_max), u_hover=float(trainer.env.params.u_hover),
-                    preset=config.param_preset))
+                    preset=config.vehicle.preset))
 
-            steps, updates = chunks * config.chunk_steps * config.num_envs, int(state.replicated.updates)
+            steps, updates = chunks * config.run.chunk_steps * config.sac.num_envs, int(state.replicated.updates)
             actor = trainer.policy_params(state)  # what the trainer exports (the actor's moving average)
             if clock.check(export(actor), steps, updates):
                 break
             # The default pipeline refines SAC's policy through the simulator (on the clock); a policy
             # that crashes from a few starts is worth it (the refinement's fresh failures repair those).
-            if config.refine_iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
-                refined = refine_params(trainer, actor, config.refine_iterations, config.seed, refiner_cache)
+            if config.refine.iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
+                refined = refine_params(trainer, actor, config.refine.iterations, config.run.seed, refiner_cache)
                 if clock.check(export(refined), steps, updates):
                     break
     steady = chunk_s[1:] or chunk_s
     per_chunk = sum(steady) / len(steady)
-    clock.finish(settings=dict(num_envs=config.num_envs, updates_per_step=config.updates_per_step,
-                               batch_size=config.batch_size, actor=list(config.actor_hidden),
-                               critic=list(config.critic_hidden)),
-                 env_steps_s=config.chunk_steps * config.num_envs / per_chunk,
-                 updates_s=config.chunk_steps * config.updates_per_step / per_chunk)
+    clock.finish(settings=dict(num_envs=config.sac.num_envs, updates_per_step=config.sac.updates_per_step,
+                               batch_size=config.sac.batch_size, actor=list(config.sac.actor_hidden),
+                               critic=list(config.sac.critic_hidden)),
+                 env_steps_s=config.run.chunk_steps * config.sac.num_envs / per_chunk,
+                 updates_s=config.run.chunk_steps * config.sac.updates_per_step / per_chunk)
 
 
 class _Stop(Exception):
@@ -227,7 +227,7 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
 
     s = {**BRAX_SAC, **(TINY["brax"] if spec["tiny"] else {})}
     config = _task_config(spec["tiny"])
-    env = QuadrotorEnv(config.env_config())
+    env = QuadrotorEnv(config.task)
     epochs = 10**6
     prefill = -(-s["min_replay_size"] // s["num_envs"]) * s["num_envs"]
     num_timesteps = prefill + epochs * s["epoch_steps"] * s["num_envs"]
@@ -266,9 +266,9 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
         running_statistics.normalize if s["normalize_observations"] else lambda x, _: x))
     make_policy = sac_networks.make_inference_fn(nets)
     try:
-        sac.train(environment=env, num_timesteps=num_timesteps, episode_length=config.episode_length,
+        sac.train(environment=env, num_timesteps=num_timesteps, episode_length=config.task.episode_length,
                   wrap_env_fn=wrap_for_training, num_envs=s["num_envs"], num_eval_envs=s["num_eval_envs"],
-                  learning_rate=s["learning_rate"], discounting=s["discounting"], seed=config.seed,
+                  learning_rate=s["learning_rate"], discounting=s["discounting"], seed=config.run.seed,
                   batch_size=s["batch_size"], num_evals=epochs + 1, normalize_observations=s["normalize_observations"],
                   reward_scaling=s["reward_scaling"], tau=s["tau"], min_replay_size=s["min_replay_size"],
                   max_replay_size=s["max_replay_size"], grad_updates_per_step=s["grad_updates_per_step"],
@@ -306,10 +306,10 @@ def _run_sb3(spec: dict, clock: _Clock, use_sbx: bool) -> None:
         def observation(self, obs):
             return ((obs - mean) / std).astype(np.float32)
 
-    env = Normalized(QuadrotorGymEnv(config.env_config()))
+    env = Normalized(QuadrotorGymEnv(config.task))
     env.observation_space = gym.spaces.Box(-np.inf, np.inf, (22,), np.float32)
     kwargs = {k: v for k, v in s.items() if k != "net_arch"}
-    model = SAC("MlpPolicy", env, policy_kwargs=dict(net_arch=list(s["net_arch"])), seed=config.seed, verbose=0,
+    model = SAC("MlpPolicy", env, policy_kwargs=dict(net_arch=list(s["net_arch"])), seed=config.run.seed, verbose=0,
                 device="cpu", **({} if use_sbx else {}), **kwargs)
     times = {"start": None}
 
@@ -625,7 +625,7 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
                   f"Brax SAC: {BRAX_SAC} (Brax's running observation normaliser, `wrap_for_training`). SB3 and SBX "
                   f"SAC: {SB3_SAC}, observations normalised by quadjax's fixed `observation_normalization`, one "
                   "`QuadrotorGymEnv` (Gymnasium). Every trainer learns on the default preset's training env "
-                  "(`TrainConfig.env_config()`)."]
+                  "(`TrainConfig.task`)."]
     if tp:
         lines += ["", "### Environment throughput, one vehicle (control steps of 0.01 s per second)", "",
                   "| simulator | N = 1 | " + " | ".join(f"N = {n:,}" for n in args.sizes[1:]) + " |",

@@ -26,14 +26,14 @@ t0 = time.perf_counter()
 import jax
 from quadjax.agents.config import load_preset
 from quadjax.agents.sac.trainer import make_trainer
-tr = make_trainer(load_preset("paper_hover").replace(chunk_steps={CHUNK_STEPS}, eval_every=0))
+tr = make_trainer(load_preset("paper_hover").replace(**{{"run.chunk_steps": {CHUNK_STEPS}, "eval.every": 0}}))
 t = time.perf_counter(); s = tr.init(jax.random.PRNGKey(0)); jax.block_until_ready(s); init = time.perf_counter() - t
 t = time.perf_counter(); s, m = tr.chunk(s); jax.block_until_ready(m); first = time.perf_counter() - t
 steady = []
 for _ in range(3):
     t = time.perf_counter(); s, m = tr.chunk(s); jax.block_until_ready(m); steady.append(time.perf_counter() - t)
 print("RESULT " + json.dumps(dict(init=init, first=first, steady=steady,
-                                  updates=tr.config.chunk_steps * tr.config.updates_per_step)))
+                                  updates=tr.config.run.chunk_steps * tr.config.sac.updates_per_step)))
 """
 
 

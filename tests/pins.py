@@ -17,12 +17,15 @@ from pathlib import Path
 PINS = Path(__file__).parent / "data" / "pins.json"
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
 SHIPPED = ("paper_hover", "tracking", "robust")
-SHORT_RUN = dict(num_envs=8, buffer_size=800, chunk_steps=20, updates_per_step=2, batch_size=16,
-                 learning_starts=10, total_steps=40, checkpoint_every=1, eval_every=1, eval_envs=2,
-                 actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False,
-                 eval_seconds=6.0, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
-                 refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5)
-"""A short SAC run with refinement, in the flat field names of the paper_hover preset."""
+SHORT_RUN = {
+    "sac.num_envs": 8, "sac.buffer_size": 800, "run.chunk_steps": 20, "sac.updates_per_step": 2,
+    "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 40, "run.checkpoint_every": 1,
+    "eval.every": 1, "eval.envs": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
+    "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 4,
+    "refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
+    "refine.transient_horizon": 5,
+}
+"""A short SAC run with refinement, as dotted overrides of the paper_hover preset."""
 HOVER_SEEDS = 4
 """Seeds of the pinned hover checks (the full check flies 100; 4 keep the test short)."""
 
@@ -42,7 +45,7 @@ def short_run() -> dict:
     from quadjax.agents.config import load_preset
     from quadjax.runs.training import train
 
-    config = load_preset("paper_hover").replace(**SHORT_RUN)
+    config = load_preset("paper_hover").with_overrides(SHORT_RUN)
     with tempfile.TemporaryDirectory() as tmp:
         run = train(config, run_dir=Path(tmp) / "run", progress=False)
         return {"metrics": _rows(run / "metrics.csv"), "refine": _rows(run / "refine.csv")}

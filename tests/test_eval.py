@@ -211,9 +211,10 @@ def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     from quadjax.runs.checkpoint import save_checkpoint
     from quadjax.runs.loading import load_policy
 
-    config = load_preset("paper_hover").replace(num_envs=2, buffer_size=200, batch_size=4, learning_starts=1,
-                                                actor_hidden=(8, 8), critic_hidden=(8, 8, 8), tensorboard=False,
-                                                obs_error_scale=0.5)
+    config = load_preset("paper_hover").with_overrides({
+        "sac.num_envs": 2, "sac.buffer_size": 200, "sac.batch_size": 4, "sac.learning_starts": 1,
+        "sac.actor_hidden": (8, 8), "sac.critic_hidden": (8, 8, 8), "run.tensorboard": False,
+        "sac.obs_error_scale": 0.5})
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(3))
     run = tmp_path / "run"
@@ -222,7 +223,7 @@ def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     save_checkpoint(run / "checkpoint.msgpack", state, 0)
     export_policy(tmp_path / "direct.npz", trainer.policy_params(state), trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=900.0, u_hover=float(trainer.env.params.u_hover),
-                  preset=config.param_preset)
+                  preset=config.vehicle.preset)
     policy, source = load_policy(run)
     direct = Policy.load(tmp_path / "direct.npz")
     obs = np.random.default_rng(0).normal(size=(16, 22)).astype(np.float32)

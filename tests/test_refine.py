@@ -23,11 +23,11 @@ SHIPPED = ROOT / "policies" / "paper_hover.npz"
 
 def _setup(**changes):
     """The paper_hover task with a small refinement (no fresh-failure flights unless asked)."""
-    changes = {"refine_envs": 8, "refine_horizon": 20, "refine_chunk": 2, "refine_transient_envs": 0, **changes}
-    config = load_preset("paper_hover").replace(**changes)
+    changes = {"refine.envs": 8, "refine.horizon": 20, "refine.chunk": 2, "refine.transient_envs": 0, **changes}
+    config = load_preset("paper_hover").with_overrides(changes)
     trainer = make_trainer(config)
     policy = Policy.load(SHIPPED)
-    actor = actor_params_from_policy(policy, config.init_log_std)
+    actor = actor_params_from_policy(policy, config.sac.init_log_std)
     act = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
     return config, trainer, policy, actor, act
 
@@ -60,10 +60,10 @@ def test_the_refinement_gradient_descends_its_loss():
 def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     """The transient term: fresh failures, plain squared error (the Huber cap leaves it alone),
     added to the loss; and its gradient still descends the whole loss."""
-    base, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    base, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
     key, env_state, terms, refiners = jax.random.PRNGKey(3), None, {}, {}
     for huber in (0.01, 1.0):
-        config = base.replace(refine_huber=huber, refine_transient_envs=4, refine_transient_horizon=30)
+        config = base.replace(**{"refine.huber": huber, "refine.transient_envs": 4, "refine.transient_horizon": 30})
         refiners[huber] = make_refiner(config, trainer.env, act)
         if env_state is None:
             env_state = refiners[huber].init(actor, jax.random.PRNGKey(0)).env_state
@@ -80,8 +80,9 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
                                rtol=0, atol=1e-6 * large["loss"])
 
     # refine_transient_weight scales the fresh-failure term (no smoothness term: the loss is the two errors).
-    weighted = make_refiner(base.replace(refine_huber=0.01, refine_transient_envs=4, refine_transient_horizon=30,
-                                         refine_smoothness=0.0, refine_transient_weight=0.25), trainer.env, act)
+    weighted = make_refiner(base.replace(**{"refine.huber": 0.01, "refine.transient_envs": 4,
+                                            "refine.transient_horizon": 30, "refine.smoothness": 0.0,
+                                            "refine.transient_weight": 0.25}), trainer.env, act)
     w = _scalars(weighted.loss_terms(actor, env_state, key))
     np.testing.assert_allclose(w["transient_squared_error"], small["transient_squared_error"], rtol=1e-5)
     np.testing.assert_allclose(w["loss"], w["squared_error"] + 0.25 * w["transient_squared_error"], rtol=1e-5)
@@ -99,7 +100,7 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
     weighted by 1 / (floor + c_i), the weights scaled to mean 1: the plain mean as the floor grows
     large, and a gradient (descending the loss) unlike the plain one; the fresh-failure term is
     left plain."""
-    base, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    base, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
     plain = make_refiner(base, trainer.env, act)
     env_state = plain.chunk(plain.init(actor, jax.random.PRNGKey(1)))[0].env_state
     terms = plain.loss_terms(actor, env_state)
@@ -107,11 +108,11 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
     assert costs.shape == (4,) and np.ptp(costs) > 0.1 * costs.max()  # the vehicles differ
     np.testing.assert_allclose(float(terms["loss"]), costs.mean(), rtol=1e-5)
     floor = 1e-4
-    relative = make_refiner(base.replace(refine_relative_floor=floor), trainer.env, act)
+    relative = make_refiner(base.replace(**{"refine.relative_floor": floor}), trainer.env, act)
     w = 1.0 / (floor + costs)
     np.testing.assert_allclose(float(relative.loss_terms(actor, env_state)["loss"]), np.sum(w * costs) / np.sum(w),
                                rtol=1e-5)
-    huge = make_refiner(base.replace(refine_relative_floor=1e6), trainer.env, act)
+    huge = make_refiner(base.replace(**{"refine.relative_floor": 1e6}), trainer.env, act)
     np.testing.assert_allclose(float(huge.loss_terms(actor, env_state)["loss"]), costs.mean(), rtol=1e-5)
 
     loss, grads = relative.loss_and_grad(actor, env_state)
@@ -124,8 +125,8 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
     assert float(relative.loss_and_grad(stepped, env_state)[0]) < float(loss)
 
     # The fresh-failure term is the plain mean, with or without the floor.
-    fresh = {floor_: make_refiner(base.replace(refine_relative_floor=floor_, refine_transient_envs=4,
-                                               refine_transient_horizon=30, refine_smoothness=0.0),
+    fresh = {floor_: make_refiner(base.replace(**{"refine.relative_floor": floor_, "refine.transient_envs": 4,
+                                                  "refine.transient_horizon": 30, "refine.smoothness": 0.0}),
                                   trainer.env, act).loss_terms(actor, env_state, jax.random.PRNGKey(3))
              for floor_ in (0.0, floor)}
     for t in fresh.values():
@@ -133,18 +134,18 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
         w = 1.0 / (floor + c) if t is fresh[floor] else np.ones_like(c)
         np.testing.assert_allclose(float(t["loss"]), np.sum(w * c) / np.sum(w) + float(t["transient_squared_error"]),
                                    rtol=1e-5)
-    with pytest.raises(ValueError, match="refine_relative_floor"):
-        base.replace(refine_relative_floor=-1.0).validate()
+    with pytest.raises(ValueError, match=r"refine\.relative_floor"):
+        base.replace(**{"refine.relative_floor": -1.0}).validate()
 
 
 def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
     """The paper_hover policy holds the rotor opposite the failed one at PWM 0: with the exact
     clip derivative that rotor tells the gradient nothing; with refine_clip_gradient it does."""
-    config, trainer, _, actor, act = _setup(refine_envs=4, refine_horizon=10)
+    config, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
     exact = make_refiner(config, trainer.env, act)
     env_state = exact.chunk(exact.init(actor, jax.random.PRNGKey(0)))[0].env_state  # 0.2 s after the failure
     assert np.any(np.asarray(env_state.pipeline_state.pwm)[:, 2] == 0.0)
-    leaky = make_refiner(config.replace(refine_clip_gradient=0.1), trainer.env, act)
+    leaky = make_refiner(config.replace(**{"refine.clip_gradient": 0.1}), trainer.env, act)
     loss, grads = exact.loss_and_grad(actor, env_state)
     leaky_loss, leaky_grads = leaky.loss_and_grad(actor, env_state)
     assert float(loss) == float(leaky_loss)
@@ -154,9 +155,9 @@ def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
 
 
 def test_training_with_refinement_writes_the_refined_policy(tmp_path):
-    config = tiny_config(total_steps=40, refine_iterations=4, refine_chunk=2, refine_eval_every=1, refine_envs=4,
-                         refine_horizon=5, refine_transient_envs=2, refine_transient_horizon=5,
-                         refine_keep_evaluated=True)
+    config = tiny_config(**{"run.total_steps": 40, "refine.iterations": 4, "refine.chunk": 2, "refine.eval_every": 1,
+                            "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
+                            "refine.transient_horizon": 5, "refine.keep_evaluated": True})
     run = train(config, run_dir=tmp_path / "run", progress=False)
     with (run / "refine.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -184,7 +185,8 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
 def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
     """A non-finite actor only crashes, and the loss leaves crashed steps out (it can read 0):
     the run must still stop with an error, and export its best evaluation first."""
-    config = tiny_config(refine_chunk=2, refine_eval_every=1, refine_envs=4, refine_horizon=5, refine_lr=1e38)
+    config = tiny_config(**{"refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5,
+                            "refine.lr": 1e38})
     trainer = make_trainer(config)
     actor = trainer.init(jax.random.PRNGKey(0)).replicated.actor
     with pytest.raises(TrainingDiverged, match=r"refinement became non-finite .* holds its best evaluation"):
@@ -207,3 +209,20 @@ def test_refine_cli_names_bad_inputs(tmp_path, capsys):
     assert "garbage.msgpack is not a readable quadjax checkpoint" in capsys.readouterr().err
     assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--iterations", "0"]) == 2
     assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
+    assert main([]) == 2
+    assert "--policy is required" in capsys.readouterr().err
+    # the config's fields are tyro flags, checked as the training command checks them
+    assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--refine.envs", "0"]) == 2
+    assert "error: refine.envs must be an integer >= 1, got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--refine.lr", "fast"])
+    assert exit_info.value.code == 2 and "--refine.lr" in capsys.readouterr().err
+
+
+def test_refine_help_shows_the_presets_values(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--preset", "tracking", "--help"])
+    assert exit_info.value.code == 0
+    text = " ".join(capsys.readouterr().out.translate({ord(c): " " for c in "│╭╮╰╯─"}).split())
+    assert text.startswith("usage: python -m quadjax refine") and "--policy POLICY" in text
+    assert "(default: 1600)" in text.split("--refine.iterations INT")[1].split("--refine.envs")[0]

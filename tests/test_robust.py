@@ -1,5 +1,6 @@
 """Robust task (issue 7): domain randomisation, failures mid-flight, chosen resets, scenarios."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -98,26 +99,26 @@ def test_corner_high_sets_how_often_each_factor_sits_at_its_high_end():
 
 
 def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
-    config = load_preset("robust").replace(param_corner_fraction=1.0)
-    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
+    config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0})
+    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
     mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
     scale = mass / 1.2
     assert np.all(np.isclose(scale, 0.8) | np.isclose(scale, 1.2)) and len(set(scale.tolist())) == 2
-    assert load_preset("paper_hover").params_randomizer() is None
-    with pytest.raises(ValueError, match="param_corner_fraction"):
-        config.replace(param_corner_fraction=1.5).validate()
-    with pytest.raises(ValueError, match="param_corner_fraction.*randomize_params"):
-        load_preset("paper_hover").replace(param_corner_fraction=0.5).validate()
-    # param_corner_high, in PARAM_SCALE_RANGES order, reaches the randomiser.
-    low_mass = config.replace(param_corner_high=(0.0, 0.5, 0.5, 0.5, 0.5, 0.5))
-    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=low_mass.params_randomizer())
+    assert load_preset("paper_hover").vehicle.randomizer() is None
+    with pytest.raises(ValueError, match=r"vehicle\.corner_fraction"):
+        config.replace(**{"vehicle.corner_fraction": 1.5}).validate()
+    with pytest.raises(ValueError, match=r"vehicle\.corner_fraction needs vehicle\.randomize"):
+        load_preset("paper_hover").replace(**{"vehicle.corner_fraction": 0.5}).validate()
+    # vehicle.corner_high, in PARAM_SCALE_RANGES order, reaches the randomiser.
+    low_mass = config.replace(**{"vehicle.corner_high": (0.0, 0.5, 0.5, 0.5, 0.5, 0.5)})
+    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=low_mass.vehicle.randomizer())
     mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
     np.testing.assert_allclose(mass, 0.8 * 1.2, rtol=1e-6)
     for bad in ((0.5,) * 5, (0.5,) * 5 + (1.2,)):
-        with pytest.raises(ValueError, match="param_corner_high.*mass, inertia, k_thrust"):
-            config.replace(param_corner_high=bad).validate()
-    with pytest.raises(ValueError, match="param_corner_high.*no effect"):
-        load_preset("robust").replace(param_corner_high=(0.5,) * 6).validate()
+        with pytest.raises(ValueError, match=r"vehicle\.corner_high.*mass, inertia, k_thrust"):
+            config.replace(**{"vehicle.corner_high": bad}).validate()
+    with pytest.raises(ValueError, match=r"vehicle\.corner_high.*no effect"):
+        load_preset("robust").replace(**{"vehicle.corner_high": (0.5,) * 6}).validate()
 
 
 def test_corner_spread_draws_corner_vehicles_near_their_corner():
@@ -136,14 +137,14 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
         assert inward.min() >= -1e-6 and inward.max() <= 0.25 + 1e-6, name
         assert inward.max() > 0.24 and inward.min() < 0.01 and 0.1 < inward.mean() < 0.15, name
     assert 0.87 < np.isclose(exact["mass"], 1.2).mean() < 0.93
-    config = load_preset("robust").replace(param_corner_fraction=1.0, param_corner_spread=0.25)
-    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=config.params_randomizer())
+    config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0, "vehicle.corner_spread": 0.25})
+    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
     mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
     assert np.all((mass <= 0.9 + 1e-6) | (mass >= 1.1 - 1e-6)) and len(set(mass.tolist())) > 30
-    with pytest.raises(ValueError, match="param_corner_spread.*in \\[0, 0.5\\]"):
-        config.replace(param_corner_spread=0.6).validate()
-    with pytest.raises(ValueError, match="param_corner_spread.*no effect"):
-        load_preset("robust").replace(param_corner_spread=0.2).validate()
+    with pytest.raises(ValueError, match=r"vehicle\.corner_spread.*in \[0, 0.5\]"):
+        config.replace(**{"vehicle.corner_spread": 0.6}).validate()
+    with pytest.raises(ValueError, match=r"vehicle\.corner_spread.*no effect"):
+        load_preset("robust").replace(**{"vehicle.corner_spread": 0.2}).validate()
 
 
 def test_vehicle_labels_read_back_as_the_scales_of_their_cases():
@@ -164,30 +165,30 @@ def test_param_focus_draws_the_named_vehicles_for_its_share():
     nominal = make_params("paper")
     light = "mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5"
     heavy = "mass1.2_inertia0.8_kT1.2_kQ1.2_tau0.7_kyaw0.5"
-    config = load_preset("robust").replace(param_corner_fraction=0.3, param_focus=(light, heavy),
-                                           param_focus_fraction=0.4)
+    config = load_preset("robust").replace(**{"vehicle.corner_fraction": 0.3, "vehicle.focus": (light, heavy),
+                                              "vehicle.focus_fraction": 0.4})
     config.validate()
     keys = jax.random.split(jax.random.PRNGKey(4), 2000)
-    s = _scales(jax.vmap(config.params_randomizer(), in_axes=(0, None))(keys, nominal), nominal)
+    s = _scales(jax.vmap(config.vehicle.randomizer(), in_axes=(0, None))(keys, nominal), nominal)
     s["inertia"] = s["inertia"][:, 0]
     rows = np.stack([s[name] for name in PARAM_SCALE_RANGES], -1)
     named = [np.all(np.isclose(rows, [parse_vehicle_label(lab)[n] for n in PARAM_SCALE_RANGES]), -1)
              for lab in (light, heavy)]
     assert 0.17 < named[0].mean() < 0.23 and 0.17 < named[1].mean() < 0.23  # 0.4 of them, half each
     # The others are drawn as without the focus (the same keys give the same vehicles).
-    plain = _scales(jax.vmap(load_preset("robust").replace(param_corner_fraction=0.3).params_randomizer(),
-                             in_axes=(0, None))(keys, nominal), nominal)
+    plain_config = load_preset("robust").replace(**{"vehicle.corner_fraction": 0.3})
+    plain = _scales(jax.vmap(plain_config.vehicle.randomizer(), in_axes=(0, None))(keys, nominal), nominal)
     others = ~(named[0] | named[1])
     np.testing.assert_array_equal(plain["mass"][others], s["mass"][others])
     assert 0.55 < others.mean() < 0.65
-    for bad, match in ((dict(param_focus_fraction=1.5), "param_focus_fraction must be in \\[0, 1\\]"),
-                       (dict(param_focus=()), "param_focus_fraction draws from param_focus, which is empty"),
-                       (dict(param_focus_fraction=0.0), "param_focus has no effect"),
-                       (dict(param_focus=(light, "mass2")), "param_focus has a label it cannot read.*mass 2")):
+    for bad, match in (({"vehicle.focus_fraction": 1.5}, r"vehicle\.focus_fraction must be in \[0, 1\]"),
+                       ({"vehicle.focus": ()}, r"vehicle\.focus_fraction draws from vehicle\.focus, which is empty"),
+                       ({"vehicle.focus_fraction": 0.0}, r"vehicle\.focus has no effect"),
+                       ({"vehicle.focus": (light, "mass2")}, r"vehicle\.focus has a label it cannot read.*mass 2")):
         with pytest.raises(ValueError, match=match):
             config.replace(**bad).validate()
-    with pytest.raises(ValueError, match="param_focus_fraction needs randomize_params"):
-        load_preset("paper_hover").replace(param_focus=(light,), param_focus_fraction=0.5).validate()
+    with pytest.raises(ValueError, match=r"vehicle\.focus_fraction needs vehicle\.randomize"):
+        load_preset("paper_hover").replace(**{"vehicle.focus": (light,), "vehicle.focus_fraction": 0.5}).validate()
 
 
 def test_param_corners_are_the_64_distinct_corners():
@@ -229,17 +230,18 @@ def test_upset_start_draws_large_states_with_consistent_motors():
 
 def test_robust_preset_draws_what_the_issue_asks():
     config = load_preset("robust")
-    assert config.failed_rotors == (1, 2, 3, 4) and config.wind_range == (0.0, 5.0) and config.randomize_params
-    assert config.env_config().start == UPSET_START
-    assert "random" in config.trajectories and "hover" in config.trajectories
+    assert config.task.failed_rotors == (1, 2, 3, 4) and config.task.wind_range == (0.0, 5.0)
+    assert config.vehicle.randomize
+    assert config.task.start == UPSET_START
+    assert "random" in config.task.trajectories and "hover" in config.task.trajectories
     from quadjax.sim.randomization import randomize_params as fn
 
-    env = QuadrotorEnv(config.env_config(), make_params("paper"), randomize_params=fn)
+    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=fn)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
     assert len(np.unique(np.asarray(states.info["params"].mass))) == 64
     assert set(np.asarray(states.info["failed_rotor"]).tolist()) == {1, 2, 3, 4}
-    with pytest.raises(ValueError, match="randomize_params"):
-        config.replace(randomize_params="yes").validate()
+    with pytest.raises(ValueError, match=r"vehicle\.randomize must be true or false"):
+        config.replace(**{"vehicle.randomize": "yes"}).validate()
 
 
 def test_case_scales_rotor_and_start():
@@ -372,12 +374,12 @@ def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
     teacher = policy_action_fn(teacher_policy)
     mean, std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
     # The JAX teacher is the exported policy as the NumPy inference module runs it.
-    obs = np.asarray(jax.vmap(QuadrotorEnv(task.env_config()).reset)(jax.random.split(jax.random.PRNGKey(3), 8)).obs)
+    obs = np.asarray(jax.vmap(QuadrotorEnv(task.task).reset)(jax.random.split(jax.random.PRNGKey(3), 8)).obs)
     np.testing.assert_allclose(np.asarray(jax.jit(teacher)(obs)), teacher_policy(obs), atol=1e-5)
     # The teacher drives throughout (beta stays near 1): the student must fit its actions there.
     config = DistillConfig(iterations=300, num_envs=16, buffer_size=9600, batch_size=64, chunk=50,
                            beta_iterations=100_000, student_hidden=(32, 32), lr=3e-3)
-    env = QuadrotorEnv(task.env_config(), make_params("paper"))
+    env = QuadrotorEnv(task.task, make_params("paper"))
     student, init, chunk = make_distiller(task, config, env, teacher, mean, std)
     start = init(jax.random.PRNGKey(0))
     first = jax.tree.map(jnp.copy, start.student)  # chunk donates its input
@@ -412,7 +414,7 @@ def test_distillation_carries_a_teacher_memory_and_resets_it_with_the_episode():
             return jnp.broadcast_to((count / 100.0)[:, None], (obs.shape[0], 4)), count + 1.0
 
     task = load_preset("any_rotor_hover")
-    env = QuadrotorEnv(task.env_config(length), make_params("paper"))
+    env = QuadrotorEnv(dataclasses.replace(task.task, episode_length=length), make_params("paper"))
     mean, std = jnp.zeros(22), jnp.ones(22)
     config = DistillConfig(iterations=50, num_envs=8, steps_per_iteration=2, buffer_size=800, batch_size=16,
                            chunk=50, beta_iterations=100_000, student_hidden=(8,))
@@ -450,8 +452,21 @@ def test_distill_cli_names_bad_inputs(tmp_path, capsys):
     from quadjax.cli.distill import main as distill_main
 
     common = ["--preset", "robust", "--out", str(tmp_path / "out")]
-    assert distill_main(["--teacher", "baseline", "--student_hidden", "wide", *common]) == 2
-    assert "--student_hidden must be comma-separated layer widths" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        distill_main(["--teacher", "baseline", "--distill.student-hidden", "wide", *common])
+    assert exit_info.value.code == 2 and "--distill.student-hidden" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # DistillConfig checks its fields as tyro builds it
+        distill_main(["--teacher", "baseline", "--distill.student-hidden", "0", *common])
+    err = " ".join(capsys.readouterr().err.split())
+    assert exit_info.value.code == 2 and "distill.student_hidden must be one or more positive widths" in err
+    assert distill_main(["--teacher", "baseline", "--preset", "robust"]) == 2
+    assert "--out required" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        distill_main(["--preset", "robust", "--help"])
+    text = " ".join(capsys.readouterr().out.translate({ord(c): " " for c in "│╭╮╰╯─"}).split())
+    assert exit_info.value.code == 0 and text.startswith("usage: python -m quadjax distill")
+    assert "--distill.student-hidden [INT [INT ...]]" in text and "--teacher TEACHER" in text
+    assert "(default: 0.0 5.0)" in text.split("--task.wind-range")[1]  # the robust preset's wind
     with np.load(SHIPPED, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
     strict = tmp_path / "strict.npz"

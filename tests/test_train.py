@@ -17,17 +17,35 @@ from quadjax.policy.runtime import Policy
 from quadjax.runs.checkpoint import load_checkpoint
 from quadjax.runs.training import TrainingDiverged, train
 
-TINY = dict(num_envs=8, buffer_size=8 * 100, chunk_steps=20, updates_per_step=2, batch_size=16,
-            learning_starts=10, total_steps=80, checkpoint_every=1, eval_every=2, eval_envs=2,
-            actor_hidden=(16, 16), critic_hidden=(16, 16, 16), episode_length=30, tensorboard=False,
-            eval_seconds=6.0, refine_iterations=0)
-TINY_ARGS = [f"--{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
+TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
+        "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 80, "run.checkpoint_every": 1,
+        "eval.every": 2, "eval.envs": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
+        "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 0}
+
+
+def cli_args(overrides: dict) -> list[str]:
+    """Dotted overrides as the training command's flags (`--sac.num-envs 8`, `--run.no-tensorboard`)."""
+    args = []
+    for key, value in overrides.items():
+        group, name = key.split(".")
+        flag = f"--{group}.{name.replace('_', '-')}"
+        if isinstance(value, bool):
+            args.append(flag if value else f"--{group}.no-{name.replace('_', '-')}")
+        elif isinstance(value, tuple):
+            args += [flag, *map(str, value)]
+        else:
+            args += [flag, str(value)]
+    return args
+
+
+TINY_ARGS = cli_args(TINY)
 DETERMINISTIC_COLUMNS = ["chunk", "env_steps", "updates", "episode_return", "crashes", "alpha", "q_loss",
                          "actor_loss", "eval_return"]
 
 
 def tiny_config(**changes) -> TrainConfig:
-    return load_preset("paper_hover").replace(**{**TINY, **changes})
+    """The tiny run with dotted overrides (`tiny_config(**{"sac.actor_average": 0.9})`)."""
+    return load_preset("paper_hover").with_overrides({**TINY, **changes})
 
 
 def rows(run_dir: Path) -> list[dict]:
@@ -42,50 +60,159 @@ def test_presets_load_and_validate():
 
 
 @pytest.mark.parametrize("changes, field", [
-    ({"num_envs": 0}, "num_envs"),
-    ({"buffer_size": 1000, "num_envs": 256}, "buffer_size"),
-    ({"gamma": 1.0}, "gamma"),
-    ({"param_preset": "heavy"}, "param_preset"),
-    ({"failed_rotors": (5,)}, "failed_rotors"),
-    ({"trajectories": ("loop",)}, "trajectory"),
+    ({"sac.num_envs": 0}, "sac.num_envs"),
+    ({"sac.buffer_size": 1000, "sac.num_envs": 256}, "sac.buffer_size"),
+    ({"sac.gamma": 1.0}, "sac.gamma"),
+    ({"vehicle.preset": "heavy"}, "vehicle.preset"),
+    ({"task.failed_rotors": (5,)}, "task.failed_rotors"),
+    ({"task.trajectories": ("loop",)}, "trajectory"),
+    ({"task.crash_penalty_steps": 50}, "task.crash_penalty_steps"),
+    ({"sac.gamma": 0.995}, "task.crash_penalty_steps"),
 ])
 def test_invalid_config_fails_before_compiling(changes, field):
-    with pytest.raises(ValueError, match=field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         tiny_config(**changes).validate()
+
+
+@pytest.mark.parametrize("path, value, message", [
+    ("run.total_steps", 0, "run.total_steps must be an integer >= 1, got 0"),
+    ("run.tensorboard", "yes", "run.tensorboard must be true or false"),
+    ("vehicle.corner_fraction", 0.5, "vehicle.corner_fraction needs vehicle.randomize = true"),
+    ("sac.num_envs", 0, "sac.num_envs must be an integer >= 1, got 0"),
+    ("sac.tau", 0.0, "sac.tau must be in (0, 1]"),
+    ("refine.envs", 0, "refine.envs must be an integer >= 1, got 0"),
+    ("refine.lr", -1.0, "refine.lr must be finite and > 0"),
+    ("eval.trajectory", "loop", "eval.trajectory must be one of"),
+    ("eval.seconds", 4.0, "eval.seconds must be > 5 (s)"),
+    ("task.episode_length", None, "task.episode_length must be an integer >= 1 for training"),
+])
+def test_each_sub_config_names_its_field(path, value, message):
+    group, name = path.split(".")
+    sub = getattr(TrainConfig(), group)
+    with pytest.raises(ValueError) as err:
+        bad = TrainConfig().replace(**{path: value})
+        getattr(bad, group).validate() if group != "task" else bad.validate()
+    assert message in str(err.value)
+    assert getattr(TrainConfig(), group) == sub  # the defaults are untouched (frozen)
+
+
+def test_task_is_the_env_config_with_the_training_defaults():
+    from quadjax.task.env import EnvConfig
+
+    config = TrainConfig()
+    assert isinstance(config.task, EnvConfig) and config.task.tilt_deg == (0.0, 8.0)
+    assert config.task.crash_penalty_steps == 100  # = ceil(1 / (1 - sac.gamma)), the old default
+    reward = config.replace(**{"task.reward_distance_weight": 5.0, "task.reward_smoothness_divisor": 20.0,
+                               "task.crash_distance": 2.0}).validate()
+    assert (reward.task.reward_distance_weight, reward.task.reward_smoothness_divisor,
+            reward.task.crash_distance) == (5.0, 20.0, 2.0)
+    with pytest.raises(ValueError, match="task.wind_range must satisfy"):
+        config.replace(**{"task.wind_range": (3.0, 1.0)})
+    with pytest.raises(ValueError, match="unknown TrainConfig field 'num_envs'; it is now 'sac.num_envs'"):
+        config.replace(num_envs=8)
+
+
+def test_old_flat_config_json_reads_into_the_same_nested_config(tmp_path):
+    """A run made before the split wrote a flat config.json; it reads (resume, load_policy) as the
+    nested config of the same run, crash_penalty_steps None meaning ceil(1 / (1 - gamma))."""
+    import json
+
+    root = Path(__file__).resolve().parents[1]
+    flat = json.loads((root / "experiments" / "tracking" / "tracking.config.json").read_text())
+    assert flat["crash_penalty_steps"] is None and "num_envs" in flat
+    config = TrainConfig.load(root / "experiments" / "tracking" / "tracking.config.json")
+    assert config.task.crash_penalty_steps == 100
+    from quadjax.task.env import EnvConfig
+
+    # the env that the old flat config's env_config() built
+    assert config.task == EnvConfig(**{k: tuple(flat[k]) if isinstance(flat[k], list) else flat[k] for k in
+                                       ("failed_rotors", "trajectories", "wind_range", "episode_length", "tilt_deg",
+                                        "body_rate_max", "velocity_max", "reward_distance_scale")},
+                                    crash_penalty_steps=100)
+    # every old flat field lands on its dotted path
+    from quadjax.agents.config import LEGACY_FIELDS
+
+    for old, path in LEGACY_FIELDS.items():
+        if old in flat and old != "crash_penalty_steps":
+            group, name = path.split(".")
+            got = getattr(getattr(config, group), name)
+            assert got == (tuple(flat[old]) if isinstance(flat[old], list) else flat[old]), old
+    (tmp_path / "bad.json").write_text(json.dumps({**flat, "learning_rate": 1.0}))
+    with pytest.raises(ValueError, match="unknown field.*learning_rate"):
+        TrainConfig.load(tmp_path / "bad.json")
+    (tmp_path / "nested.json").write_text(json.dumps({"sac": {"learning_rate": 1.0}}))
+    with pytest.raises(ValueError, match="unknown TrainConfig field 'sac.learning_rate'"):
+        TrainConfig.load(tmp_path / "nested.json")
+
+
+def test_saved_config_round_trips_through_the_cli(tmp_path, monkeypatch):
+    import quadjax.cli.train as cli
+
+    config = tiny_config(**{"run.seed": 5, "task.failed_rotors": (1, 3), "vehicle.randomize": True,
+                            "vehicle.corner_fraction": 0.5, "vehicle.corner_high": (0.0, 1.0, 0.5, 0.5, 0.5, 0.5)})
+    config.save(tmp_path / "config.json")
+    assert TrainConfig.load(tmp_path / "config.json") == config
+    got = {}
+    monkeypatch.setattr(cli, "train", lambda config, run_dir, progress: got.update(config=config) or tmp_path)
+    assert main(["--config", str(tmp_path / "config.json"), "--no-progress"]) == 0
+    assert got["config"] == config
+    assert main(["--config", str(tmp_path / "config.json"), "--sac.num-envs", "16", "--run.no-policy-snapshots",
+                 "--task.failed-rotors", "2", "4", "--sac.grad-clip", "1.5"]) == 0
+    assert got["config"] == config.replace(**{"sac.num_envs": 16, "run.policy_snapshots": False,
+                                              "task.failed_rotors": (2, 4), "sac.grad_clip": 1.5})
 
 
 def test_cli_reports_unknown_preset_and_bad_values(capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err
-    assert main(["--num_envs", "0"]) == 2
-    assert "num_envs" in capsys.readouterr().err
-    for args, message in ((["--num_envs", "many"], "--num_envs expects int"),
-                          (["--tilt_deg", "5"], "--tilt_deg expects 2 comma-separated values")):
+    assert main(["--sac.num-envs", "0"]) == 2
+    assert "error: sac.num_envs must be an integer >= 1, got 0" in capsys.readouterr().err
+    for args, message in ((["--sac.num-envs", "many"], "--sac.num-envs"),
+                          (["--task.tilt-deg", "5"], "--task.tilt-deg"),
+                          (["--sac.learning-rate", "1"], "--sac.learning-rate")):
         with pytest.raises(SystemExit) as exit_info:
             main(args)
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown TrainConfig field"):
-        tiny_config(learning_rate=1.0)
-    with pytest.raises(ValueError, match="tilt_deg must be a .low, high. pair"):
-        tiny_config(tilt_deg=(5.0,)).validate()
+        tiny_config(**{"sac.learning_rate": 1.0})
+    with pytest.raises(ValueError, match=r"task\.tilt_deg must be a .low, high. pair"):
+        tiny_config(**{"task.tilt_deg": (5.0,)}).validate()
 
 
 def test_cli_reports_a_bad_warm_start_or_resume(tmp_path, capsys):
-    assert main(["--init_from", str(tmp_path / "nowhere"), *TINY_ARGS]) == 2
+    assert main(["--run.init-from", str(tmp_path / "nowhere"), *TINY_ARGS]) == 2
     assert "no checkpoint at" in capsys.readouterr().err
     run = tmp_path / "run"
     run.mkdir()
     tiny_config().save(run / "config.json")
     (run / "checkpoint.msgpack").write_bytes(np.random.default_rng(0).bytes(256))
-    assert main(["--resume", str(run), "--no_progress"]) == 2
+    assert main(["--resume", str(run), "--no-progress"]) == 2
     assert "is corrupt or does not match" in capsys.readouterr().err
+    assert main(["--resume", str(run), "--sac.num-envs", "16"]) == 2
+    assert "--resume continues the run on its saved config" in capsys.readouterr().err
+    assert main(["--resume", str(tmp_path / "nowhere")]) == 2
+    assert "not a quadjax run directory" in capsys.readouterr().err
+
+
+def _help(capsys, args: list[str]) -> str:
+    """The help text of `main(args)`, its box drawing and line breaks removed."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(args)
+    assert exit_info.value.code == 0
+    return " ".join(capsys.readouterr().out.translate({ord(c): " " for c in "│╭╮╰╯─"}).split())
 
 
 def test_help_shows_the_default_presets_values(capsys):
-    with pytest.raises(SystemExit):
-        main(["--help"])
-    text = " ".join(capsys.readouterr().out.split())
-    assert f"(paper_hover: {load_preset('paper_hover').num_envs};" in text
+    text = _help(capsys, ["--help"])
+    assert text.startswith("usage: python -m quadjax.train")
+    # each field with its type, its docstring and the chosen preset's value (the class default is 27000)
+    assert "--run.total-steps INT Vectorised env steps in the run" in text
+    assert "(default: 30000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
+    assert "--sac.grad-clip {None}|FLOAT" in text and "--run.tensorboard, --run.no-tensorboard" in text
+    assert "--task.failed-rotors [INT [INT ...]]" in text and "--preset PRESET" in text
+    tracking = _help(capsys, ["--preset", "tracking", "--help"])
+    assert "(default: 60000)" in tracking.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
+    assert "(default: hover random curve curve)" in tracking
     # mujoco.mjx's notice that the optional Warp backend is missing must not open the output
     out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--help"], capture_output=True, text=True,
                          timeout=120)
@@ -99,7 +226,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no_progress", "--run_dir", str(killed),
+    proc = subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--run-dir", str(killed),
                              *TINY_ARGS], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.time() + 240
@@ -128,7 +255,7 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
 def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
     # Updates start in chunk 1; a huge critic learning rate blows the parameters up there.
-    config = tiny_config(learning_starts=20, critic_lr=1e30, actor_lr=1e30)
+    config = tiny_config(**{"sac.learning_starts": 20, "sac.critic_lr": 1e30, "sac.actor_lr": 1e30})
     with pytest.raises(TrainingDiverged, match=r"non-finite .* at gradient update \d+ \(chunk 1"):
         train(config, run_dir=tmp_path / "run", progress=False)
     import jax
@@ -148,7 +275,7 @@ import jax, numpy as np
 from quadjax.agents.config import load_preset
 from quadjax.agents.sac.trainer import make_trainer
 assert jax.device_count() == 2
-cfg = load_preset("paper_hover").replace(**{TINY!r})
+cfg = load_preset("paper_hover").with_overrides({TINY!r})
 tr = make_trainer(cfg)
 state = tr.init(jax.random.PRNGKey(0))
 for _ in range(2):
@@ -173,22 +300,22 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
     from quadjax.agents.sac.trainer import make_trainer
     from quadjax.runs.checkpoint import CheckpointError, warm_start
 
-    source = train(tiny_config(total_steps=40), run_dir=tmp_path / "source", progress=False)
+    source = train(tiny_config(**{"run.total_steps": 40}), run_dir=tmp_path / "source", progress=False)
     saved = Policy.load(source / "policy.npz")
 
-    run = train(tiny_config(total_steps=20, init_from=str(source), learning_starts=100), run_dir=tmp_path / "warm",
-                progress=False)
+    run = train(tiny_config(**{"run.total_steps": 20, "run.init_from": str(source), "sac.learning_starts": 100}),
+                run_dir=tmp_path / "warm", progress=False)
     # No updates happened in the warm run (learning_starts > its length), so it exports the source's policy.
     for a, b in zip(saved.weights, Policy.load(run / "policy.npz").weights, strict=True):
         np.testing.assert_array_equal(a, b)
 
-    trainer = make_trainer(tiny_config(total_steps=20))
+    trainer = make_trainer(tiny_config(**{"run.total_steps": 20}))
     fresh = trainer.init(jax.random.PRNGKey(0))
     warm = warm_start(fresh, source / "checkpoint.msgpack")
     assert int(warm.replicated.updates) == 0 and int(warm.replicated.env_steps) == 0  # counters stay fresh
     assert not np.array_equal(np.asarray(fresh.replicated.critic["params"]["Dense_0"]["kernel"]),
                               np.asarray(warm.replicated.critic["params"]["Dense_0"]["kernel"]))
-    wide = make_trainer(tiny_config(actor_hidden=(32, 16))).init(jax.random.PRNGKey(0))
+    wide = make_trainer(tiny_config(**{"sac.actor_hidden": (32, 16)})).init(jax.random.PRNGKey(0))
     with pytest.raises(CheckpointError, match="actor.*shape"):
         warm_start(wide, source)
     with pytest.raises(CheckpointError, match="no checkpoint"):
@@ -200,7 +327,7 @@ def test_actor_average_is_what_gets_exported(tmp_path):
 
     from quadjax.agents.sac.trainer import make_trainer
 
-    config = tiny_config(actor_average=0.9)
+    config = tiny_config(**{"sac.actor_average": 0.9})
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(0))
     for _ in range(2):

@@ -38,7 +38,7 @@ def _expand(items: list, vehicles: dict, lists: dict[str, list[str]]) -> list[st
     for item in items:
         if item.startswith("@"):
             if item[1:] not in lists:
-                raise ValueError(f"{item}: no earlier stage of that name sets param_focus")
+                raise ValueError(f"{item}: no earlier stage of that name sets vehicle.focus")
             out += lists[item[1:]]
         elif item in vehicles:
             named = vehicles[item]
@@ -63,16 +63,15 @@ def commands(pipeline: dict, out: str | None = None) -> list[tuple[str, str, lis
         for name in stage.get("sets", []):
             overrides.update(pipeline["sets"][name])
         overrides.update(stage.get("set", {}))
-        items = []
         for field, value in overrides.items():
+            flag = "--" + field.replace("_", "-")  # the commands' flags: --refine.transient-envs
             if isinstance(value, list):
                 value = _expand(value, vehicles, lists)
-                if field == "param_focus":
+                if field == "vehicle.focus":
                     lists[stage["name"]] = value
-                value = ",".join(value)
-            items.append(f"{field}={value}")
-        if items:
-            argv += ["--set", *items]
+                argv += [flag, *value]
+            else:
+                argv += [flag, str(value)]
         result.append((stage["name"], stage["tool"], argv))
     return result
 

@@ -1,11 +1,20 @@
-"""Training configuration: one frozen dataclass, every field documented, and
-named presets stored as TOML files in the repository's `train/` folder.
+"""Training configuration, split by concern into nested frozen dataclasses, and named
+presets stored as nested TOML files in the repository's `train/` folder.
 
-`load_preset(name)` returns a `TrainConfig`; `config.replace(**fields)`
-overrides fields; `validate()` (called by the trainer before compiling)
-raises `ValueError` naming the bad field. Derived sizes are computed by
-properties, never written back. `parse_field_value(name, text)` reads a field's
-value from a command-line string (the training and refinement commands' overrides).
+`TrainConfig` holds one config per concern: `run` (`RunConfig`: name, seed, schedule,
+checkpoints, logging), `task` (`quadjax.task.env.EnvConfig` itself: failures, goals, wind,
+start distribution, reward constants), `vehicle` (`VehicleConfig`: parameter preset and its
+randomisation), `sac` (`SACConfig`), `refine` (`RefineConfig`: refinement through the
+simulator after SAC; `iterations = 0` is none) and `eval` (`EvalConfig`: the evaluations
+between chunks). Each validates its own fields (`validate()` raises ValueError naming the
+field by its dotted path, `sac.num_envs`); `TrainConfig.validate()` runs them all and the
+checks across concerns.
+
+`load_preset(name)` returns a `TrainConfig`; `config.replace(**{"sac.num_envs": 512})` (or
+`config.with_overrides({...})`) overrides fields by dotted path; derived values are
+properties, never written back. `save`/`load` write and read a run's nested `config.json`;
+`load` and `from_dict` also read the flat config.json of runs made before the split
+(`LEGACY_FIELDS` maps each old flat name to its dotted path).
 """
 
 from __future__ import annotations
@@ -15,7 +24,7 @@ import functools
 import json
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -25,17 +34,42 @@ from quadjax.sim.params import PRESETS as PARAM_PRESETS
 from quadjax.sim.trajectories import TRAJECTORY_NAMES
 from quadjax.task.env import EnvConfig
 
-__all__ = ["TrainConfig", "load_preset", "list_presets", "parse_field_value", "DEFAULT_PRESET"]
+__all__ = ["TrainConfig", "RunConfig", "VehicleConfig", "SACConfig", "RefineConfig", "EvalConfig",
+           "TRAIN_TASK", "LEGACY_FIELDS", "flat_to_dotted", "load_preset", "list_presets", "DEFAULT_PRESET"]
 
 DEFAULT_PRESET = "paper_hover"
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run needs. Times are in vectorised env steps
-    (one step of every parallel env) unless a name says otherwise."""
+class _Check:
+    """`need(cond, field, rule)` raising ValueError("PREFIX.field rule, got VALUE")."""
 
-    # -- run ------------------------------------------------------------------
+    def __init__(self, config: Any, prefix: str) -> None:
+        self.config, self.prefix = config, prefix
+
+    def __call__(self, cond: bool, field: str, rule: str) -> None:
+        if not cond:
+            raise ValueError(f"{self.prefix}.{field} {rule}, got {getattr(self.config, field)!r}")
+
+    def ints(self, fields: tuple[str, ...], low: int) -> None:
+        for f in fields:
+            v = getattr(self.config, f)
+            self(isinstance(v, int) and not isinstance(v, bool) and v >= low, f, f"must be an integer >= {low}")
+
+    def positive(self, fields: tuple[str, ...]) -> None:
+        for f in fields:
+            v = getattr(self.config, f)
+            self(_is_number(v) and math.isfinite(v) and v > 0, f, "must be finite and > 0")
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """The run: its name and seed, where it writes, its length in vectorised env steps (one
+    step of every parallel env), and what it keeps."""
+
     name: str = "paper_hover"
     """Preset or run name (used in the run directory name)."""
     seed: int = 0
@@ -45,61 +79,115 @@ class TrainConfig:
     init_from: str | None = None
     """Warm start: a checkpoint file or run directory whose networks and entropy
     temperature start this run (optimisers, buffer and envs start fresh); None: random init."""
+    total_steps: int = 27_000
+    """Vectorised env steps in the run (env transitions = this * sac.num_envs), rounded up to
+    whole chunks of chunk_steps."""
+    chunk_steps: int = 250
+    """Vectorised env steps per jitted chunk; host code runs between chunks."""
+    checkpoint_every: int = 4
+    """Chunks between checkpoints (the last chunk always checkpoints)."""
+    tensorboard: bool = True
+    """Also write TensorBoard event files."""
+    policy_snapshots: bool = True
+    """Besides policy.npz (the latest), keep policies/STEPS.npz at every checkpoint."""
 
-    # -- task -----------------------------------------------------------------
-    param_preset: str = "paper"
+    @property
+    def num_chunks(self) -> int:
+        """Jitted chunks in the run (total_steps rounded up to whole chunks)."""
+        return math.ceil(self.total_steps / self.chunk_steps)
+
+    def validate(self) -> RunConfig:
+        """Check these fields; returns self."""
+        need = _Check(self, "run")
+        need(isinstance(self.name, str) and bool(self.name), "name", "must be a non-empty string")
+        need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "seed", "must be an integer")
+        need(self.init_from is None or isinstance(self.init_from, str), "init_from", "must be a path or None")
+        need.ints(("total_steps", "chunk_steps", "checkpoint_every"), 1)
+        for f in ("tensorboard", "policy_snapshots"):
+            need(isinstance(getattr(self, f), bool), f, "must be true or false")
+        return self
+
+
+TRAIN_TASK = EnvConfig(tilt_deg=(0.0, 8.0))
+"""The training task's defaults: `EnvConfig`'s, with initial tilts up to 8 deg (wider than the
+evaluation seeds' 1.25-5, for robustness)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleConfig:
+    """The vehicle: its parameter preset, and whether and how every episode draws it afresh."""
+
+    preset: str = "paper"
     """Vehicle parameter preset (SPEC section 2): "paper" or "paper_strict"."""
-    failed_rotors: tuple[int, ...] = (1,)
-    """Rotors (1..4) one of which fails at each reset."""
-    trajectories: tuple[str, ...] = ("hover",)
-    """Goal trajectories drawn at each reset (SPEC maneuvers, "random" waypoint paths and/or
-    "curve": random smooth curves)."""
-    wind_range: tuple[float, float] = (0.0, 0.0)
-    """Wind level V (m/s) drawn uniformly per episode."""
-    episode_length: int = 1000
-    """Training episode length in steps (1000 = 10 s, the paper's)."""
-    tilt_deg: tuple[float, float] = (0.0, 8.0)
-    """Initial tilt range (deg) at the failure; wider than the eval seeds for robustness."""
-    body_rate_max: float = 0.25
-    """Initial body rates uniform in [-x, x] rad/s."""
-    velocity_max: float = 0.125
-    """Initial velocity uniform in [-x, x] m/s."""
-    pwm_noise: float = 0.0
-    """Initial PWM of each live rotor u_h + U(-x, x) (0: exactly at hover, SPEC section 4)."""
-    randomize_params: bool = False
+    randomize: bool = False
     """Draw the vehicle of every training episode from `quadjax.sim.randomization.randomize_params`
     (mass, inertia, kT, kQ x U(0.8, 1.2), motor tau x U(0.7, 1.3), k_yaw x U(0.5, 2));
     the evaluations between chunks draw it the same way."""
-    param_corner_fraction: float = 0.0
-    """With `randomize_params`: the share of vehicles drawn at a corner of the randomisation
+    corner_fraction: float = 0.0
+    """With `randomize`: the share of vehicles drawn at a corner of the randomisation
     box instead (`randomize_params`' corner_fraction), to train on the corners scenario's vehicles."""
-    param_corner_high: tuple[float, ...] = ()
-    """With `param_corner_fraction`: for a corner vehicle, the probability that each factor sits at
+    corner_high: tuple[float, ...] = ()
+    """With `corner_fraction`: for a corner vehicle, the probability that each factor sits at
     the high end of its range, in `randomization.PARAM_SCALE_RANGES` order (mass, inertia,
     k_thrust, k_torque, motor_tau, k_yaw); () is 1/2 for each."""
-    param_corner_spread: float = 0.0
-    """With `param_corner_fraction`: a corner vehicle's factors lie uniformly within this share of
+    corner_spread: float = 0.0
+    """With `corner_fraction`: a corner vehicle's factors lie uniformly within this share of
     their range from their end (`randomize_params`' corner_spread; 0: exactly at the corner; at most
     0.5, where the bands of the two ends meet)."""
-    param_focus: tuple[str, ...] = ()
-    """With `randomize_params`: vehicles to draw on purpose, as the scenario report labels them
+    focus: tuple[str, ...] = ()
+    """With `randomize`: vehicles to draw on purpose, as the scenario report labels them
     (`randomization.parse_vehicle_label`, e.g. "mass0.8_inertia1.2_kT0.8_kQ1.2_tau0.7_kyaw0.5"),
-    each as likely, for a share `param_focus_fraction` of the vehicles: the corners a policy still fails."""
-    param_focus_fraction: float = 0.0
-    """With `param_focus`: the share of vehicles drawn from it instead (`randomize_params`' focus_fraction)."""
-    reward_distance_scale: float = 0.2
-    """c2 of the training reward -c1 tanh(c2 |e|) - ... (SPEC section 4 and the
-    paper: 0.2 /m). Larger values make the reward steeper near the goal (slope
-    c1 c2 per metre): a training choice; evaluation metrics do not use the reward."""
-    crash_penalty_steps: int | None = None
-    """A crash costs the worst step reward times (1 + this), the same at every step (SPEC section 4);
-    None: ceil(1 / (1 - gamma)), so a crash costs more than any discounted future of staying airborne."""
+    each as likely, for a share `focus_fraction` of the vehicles: the corners a policy still fails."""
+    focus_fraction: float = 0.0
+    """With `focus`: the share of vehicles drawn from it instead (`randomize_params`' focus_fraction)."""
 
-    # -- SAC ------------------------------------------------------------------
-    obs_error_scale: float = 1.0
-    """Goal error (m) that the networks see as 1 (observation normalisation)."""
-    obs_velocity_scale: float = 1.0
-    """Velocity (m/s) that the networks see as 1 (observation normalisation)."""
+    def randomizer(self) -> Callable[[Any, Any], Any] | None:
+        """The vehicle randomiser (`QuadrotorEnv(randomize_params=...)`), or None without `randomize`."""
+        if not self.randomize:
+            return None
+        focus = None
+        if self.focus:
+            rows = [randomization.parse_vehicle_label(label) for label in self.focus]
+            focus = tuple(tuple(row[name] for name in randomization.PARAM_SCALE_RANGES) for row in rows)
+        return functools.partial(randomization.randomize_params, corner_fraction=self.corner_fraction,
+                                 corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.corner_high)),
+                                 corner_spread=self.corner_spread, focus=focus,
+                                 focus_fraction=self.focus_fraction)
+
+    def validate(self) -> VehicleConfig:
+        """Check these fields; returns self."""
+        need = _Check(self, "vehicle")
+        need(self.preset in PARAM_PRESETS, "preset", f"must be one of {sorted(PARAM_PRESETS)}")
+        need(isinstance(self.randomize, bool), "randomize", "must be true or false")
+        need(0.0 <= self.corner_fraction <= 1.0, "corner_fraction", "must be in [0, 1]")
+        need(len(self.corner_high) in (0, len(randomization.PARAM_SCALE_RANGES))
+             and all(0.0 <= p <= 1.0 for p in self.corner_high), "corner_high",
+             f"must be empty or {len(randomization.PARAM_SCALE_RANGES)} probabilities in [0, 1] "
+             f"(one per field of {', '.join(randomization.PARAM_SCALE_RANGES)})")
+        need(self.randomize or self.corner_fraction == 0.0, "corner_fraction", "needs vehicle.randomize = true")
+        need(self.corner_fraction > 0.0 or not self.corner_high, "corner_high",
+             "has no effect with vehicle.corner_fraction = 0")
+        need(0.0 <= self.corner_spread <= 0.5, "corner_spread",
+             "must be in [0, 0.5] (above, the bands at the two ends of a range overlap)")
+        need(self.corner_fraction > 0.0 or self.corner_spread == 0.0, "corner_spread",
+             "has no effect with vehicle.corner_fraction = 0")
+        need(0.0 <= self.focus_fraction <= 1.0, "focus_fraction", "must be in [0, 1]")
+        need(self.randomize or self.focus_fraction == 0.0, "focus_fraction", "needs vehicle.randomize = true")
+        need(self.focus_fraction == 0.0 or bool(self.focus), "focus_fraction",
+             "draws from vehicle.focus, which is empty")
+        need(self.focus_fraction > 0.0 or not self.focus, "focus", "has no effect with vehicle.focus_fraction = 0")
+        for label in self.focus:
+            try:
+                randomization.parse_vehicle_label(label)
+            except ValueError as err:
+                need(False, "focus", f"has a label it cannot read ({err})")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """Soft actor-critic: parallel envs, replay, networks, optimisers and the entropy temperature."""
+
     num_envs: int = 256
     """Parallel environments stepped together."""
     updates_per_step: int = 16
@@ -110,7 +198,7 @@ class TrainConfig:
     """Replay capacity (a multiple of num_envs)."""
     learning_starts: int = 20
     """Vectorised env steps of data before updates begin: random actions, or the
-    loaded policy's own actions when warm-started (init_from), so that its critic
+    loaded policy's own actions when warm-started (run.init_from), so that its critic
     does not first fit a few thousand transitions and drag the policy down."""
     actor_hidden: tuple[int, ...] = (64, 64)
     """Actor hidden layer widths (two ReLU layers in the paper)."""
@@ -145,261 +233,297 @@ class TrainConfig:
     """Decay per update of the exponential moving average of the actor's weights
     that is evaluated and exported (0: off, export the latest actor). Averaging
     damps the update-to-update jitter of the deterministic policy."""
+    obs_error_scale: float = 1.0
+    """Goal error (m) that the networks see as 1 (observation normalisation)."""
+    obs_velocity_scale: float = 1.0
+    """Velocity (m/s) that the networks see as 1 (observation normalisation)."""
 
-    # -- refinement through the differentiable simulator (quadjax.agents.refine) ---------
-    refine_iterations: int = 0
+    @property
+    def resolved_target_entropy(self) -> float:
+        """SAC's entropy target: target_entropy, or -4 (minus the action size) when None."""
+        return -4.0 if self.target_entropy is None else float(self.target_entropy)
+
+    def validate(self) -> SACConfig:
+        """Check these fields; returns self."""
+        need = _Check(self, "sac")
+        need.ints(("num_envs", "updates_per_step", "batch_size", "buffer_size"), 1)
+        need.ints(("learning_starts",), 0)
+        need(self.buffer_size % self.num_envs == 0, "buffer_size",
+             f"must be a multiple of sac.num_envs ({self.num_envs})")
+        need(self.buffer_size >= self.num_envs * 2, "buffer_size", "must hold at least two env steps")
+        for f in ("actor_hidden", "critic_hidden"):
+            widths = getattr(self, f)
+            need(len(widths) >= 1 and all(isinstance(w, int) and w >= 1 for w in widths), f,
+                 "must be one or more positive widths")
+        need.positive(("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
+                       "obs_velocity_scale"))
+        need(0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction", "must be in (0, 1]")
+        need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
+        need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")
+        need(self.target_entropy is None or (_is_number(self.target_entropy) and math.isfinite(self.target_entropy)),
+             "target_entropy", "must be finite or None")
+        need(_is_number(self.init_log_std) and math.isfinite(self.init_log_std), "init_log_std", "must be finite")
+        need(0.0 <= self.random_action_prob <= 1.0, "random_action_prob", "must be in [0, 1]")
+        need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
+        need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class RefineConfig:
+    """Refinement through the differentiable simulator after SAC (`quadjax.agents.refine`)."""
+
+    iterations: int = 0
     """Gradient steps of the refinement after SAC (0: none). Starts from the best
     evaluated actor and writes refined_policy.npz (the best of its evaluations)."""
-    refine_envs: int = 128
+    envs: int = 128
     """Vehicles flown in parallel per refinement step."""
-    refine_horizon: int = 100
+    horizon: int = 100
     """Steps (0.01 s each) back-propagated through per refinement step."""
-    refine_episode_length: int = 2000
+    episode_length: int = 2000
     """Episode length (steps) of the refinement flights (they continue across steps)."""
-    refine_lr: float = 1e-4
+    lr: float = 1e-4
     """Adam learning rate of the refinement."""
-    refine_grad_clip: float = 1.0
+    grad_clip: float = 1.0
     """Global gradient-norm clip of the refinement."""
-    refine_huber: float = 0.25
+    huber: float = 0.25
     """Goal error (m) beyond which the refinement loss grows linearly instead of quadratically."""
-    refine_smoothness: float = 1.0
+    smoothness: float = 1.0
     """Weight (m^2 per PWM^2) of the squared PWM change per step in the refinement loss."""
-    refine_clip_gradient: float = 0.0
+    clip_gradient: float = 0.0
     """Derivative the PWM clip passes where it clips, in the refinement's gradients only
     (`EnvConfig.pwm_clip_gradient`; the flights are unchanged). With 0, a rotor the policy
     holds at PWM 0 gets no gradient, so refinement can never learn to use it again."""
-    refine_transient_envs: int = 0
+    transient_envs: int = 0
     """Fresh failures flown per refinement step besides the continuing flights (0: none): each
-    flies from a new failure for `refine_transient_horizon` steps and adds its mean squared goal
+    flies from a new failure for `transient_horizon` steps and adds its mean squared goal
     error (no Huber cap) to the loss. The continuing flights spend most of their time in the long
     hover, so a policy that diverges in the spin-up after the failure for a few starts keeps
     crashing there unless the transient is weighted on its own."""
-    refine_transient_horizon: int = 300
+    transient_horizon: int = 300
     """Steps (0.01 s each) of each fresh-failure flight of the refinement."""
-    refine_transient_weight: float = 1.0
+    transient_weight: float = 1.0
     """Weight of the fresh-failure term in the refinement loss. Its uncapped squared error is
     large in the spin-up; a weight below 1 keeps it from outweighing the long hover's precision."""
-    refine_relative_floor: float = 0.0
+    relative_floor: float = 0.0
     """0: the continuing flights' term of the refinement loss is the plain mean over vehicles. > 0
     (m^2): each vehicle's mean cost c over the window is weighted by 1 / (floor + c) (the weights
     scaled to mean 1 and not differentiated: the gradient of the mean of log(floor + c), at the
     plain mean's size), so vehicles pull by their error relative to their own: one hovering 2 cm
     off weighs as much as one 20 cm off, and a corner that cannot be flown, far off, no more. The
     fresh-failure term keeps the plain mean, so its worst flights still weigh in proportion."""
-    refine_chunk: int = 25
+    chunk: int = 25
     """Refinement steps per jitted call."""
-    refine_eval_every: int = 4
+    eval_every: int = 4
     """Refinement chunks between evaluations (the same seeds each time)."""
-    refine_keep_evaluated: bool = False
+    keep_evaluated: bool = False
     """Also export every evaluated iterate, as `refine_policies/iteration_N.npz` in the run directory:
     to pick among them by another measure than the evaluation's (a scenario report, say)."""
 
-    # -- schedule, logging, checkpoints -----------------------------------------
-    total_steps: int = 27_000
-    """Vectorised env steps in the run (env transitions = this * num_envs), rounded up to
-    whole chunks of chunk_steps."""
-    chunk_steps: int = 250
-    """Vectorised env steps per jitted chunk; host code runs between chunks."""
-    checkpoint_every: int = 4
-    """Chunks between checkpoints (the last chunk always checkpoints)."""
-    eval_every: int = 4
+    def validate(self) -> RefineConfig:
+        """Check these fields; returns self."""
+        need = _Check(self, "refine")
+        need.ints(("envs", "horizon", "transient_horizon", "episode_length", "chunk", "eval_every"), 1)
+        need.ints(("iterations", "transient_envs"), 0)
+        need.positive(("lr", "grad_clip", "huber", "transient_weight"))
+        need(0.0 <= self.clip_gradient <= 1.0, "clip_gradient", "must be in [0, 1]")
+        need(_is_number(self.relative_floor) and math.isfinite(self.relative_floor) and self.relative_floor >= 0,
+             "relative_floor", "must be finite and >= 0 (0: the plain mean)")
+        need(_is_number(self.smoothness) and math.isfinite(self.smoothness) and self.smoothness >= 0, "smoothness",
+             "must be finite and >= 0")
+        need(isinstance(self.keep_evaluated, bool), "keep_evaluated", "must be true or false")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The evaluations between chunks: deterministic policy, SPEC hover seeds and metric."""
+
+    every: int = 4
     """Chunks between evaluations; 0: never."""
-    eval_envs: int = 32
-    """Seeds per evaluation (deterministic policy, SPEC hover seeds and metric)."""
-    eval_trajectory: str = "hover"
+    envs: int = 32
+    """Seeds per evaluation."""
+    trajectory: str = "hover"
     """Goal of the evaluation flights (a SPEC maneuver or "random": unseen random
     paths, for tracking presets); best_policy.npz is chosen by these flights."""
-    eval_seconds: float = 40.0
+    seconds: float = 40.0
     """Length of each evaluation flight (s); rmse over t >= 5 s, as the hover check."""
-    tensorboard: bool = True
-    """Also write TensorBoard event files."""
-    policy_snapshots: bool = True
-    """Besides policy.npz (the latest), keep policies/STEPS.npz at every checkpoint."""
+
+    def validate(self) -> EvalConfig:
+        """Check these fields; returns self."""
+        need = _Check(self, "eval")
+        need.ints(("every",), 0)
+        need.ints(("envs",), 1)
+        need(self.trajectory in TRAJECTORY_NAMES, "trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
+        need(_is_number(self.seconds) and math.isfinite(self.seconds) and self.seconds > 5.0, "seconds",
+             "must be > 5 (s)")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run needs, one config per concern. Times are in vectorised env
+    steps (one step of every parallel env) unless a name says otherwise."""
+
+    run: RunConfig = dataclasses.field(default_factory=RunConfig)
+    """The run: name, seed, output folder, warm start, length, checkpoints and logging."""
+    task: EnvConfig = dataclasses.field(default_factory=lambda: TRAIN_TASK)
+    """The training task (`quadjax.task.env.EnvConfig`): failures, goals, wind, the state at the
+    failure and the reward's constants."""
+    vehicle: VehicleConfig = dataclasses.field(default_factory=VehicleConfig)
+    """The vehicle's parameter preset and its randomisation."""
+    sac: SACConfig = dataclasses.field(default_factory=SACConfig)
+    """Soft actor-critic."""
+    refine: RefineConfig = dataclasses.field(default_factory=RefineConfig)
+    """Refinement through the differentiable simulator after SAC (refine.iterations = 0: none)."""
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    """The evaluations between chunks (they choose best_policy.npz)."""
 
     # -- derived ----------------------------------------------------------------
     @property
     def num_chunks(self) -> int:
-        """Jitted chunks in the run (total_steps rounded up to whole chunks)."""
-        return math.ceil(self.total_steps / self.chunk_steps)
+        """Jitted chunks in the run (run.total_steps rounded up to whole chunks)."""
+        return self.run.num_chunks
 
-    @property
-    def resolved_target_entropy(self) -> float:
-        """SAC's entropy target: the field, or -4 (minus the action size) when None."""
-        return -4.0 if self.target_entropy is None else float(self.target_entropy)
-
-    @property
-    def resolved_crash_penalty_steps(self) -> int:
-        """Steps charged on a crash: the field, or ceil(1 / (1 - gamma)) when None."""
-        if self.crash_penalty_steps is not None:
-            return self.crash_penalty_steps
-        return math.ceil(1.0 / (1.0 - self.gamma))
-
-    def params_randomizer(self) -> Callable[[Any, Any], Any] | None:
-        """The vehicle randomiser of this task (`QuadrotorEnv(randomize_params=...)`), or None."""
-        if not self.randomize_params:
-            return None
-        focus = None
-        if self.param_focus:
-            rows = [randomization.parse_vehicle_label(label) for label in self.param_focus]
-            focus = tuple(tuple(row[name] for name in randomization.PARAM_SCALE_RANGES) for row in rows)
-        return functools.partial(randomization.randomize_params, corner_fraction=self.param_corner_fraction,
-                                 corner_high=dict(zip(randomization.PARAM_SCALE_RANGES, self.param_corner_high)),
-                                 corner_spread=self.param_corner_spread, focus=focus,
-                                 focus_fraction=self.param_focus_fraction)
-
-    def env_config(self, episode_length: int | None = None) -> EnvConfig:
-        """The training task as an EnvConfig."""
-        return EnvConfig(
-            failed_rotors=self.failed_rotors,
-            trajectories=self.trajectories,
-            wind_range=self.wind_range,
-            episode_length=episode_length or self.episode_length,
-            tilt_deg=self.tilt_deg,
-            body_rate_max=self.body_rate_max,
-            velocity_max=self.velocity_max,
-            pwm_noise=self.pwm_noise,
-            crash_penalty_steps=self.resolved_crash_penalty_steps,
-            reward_distance_scale=self.reward_distance_scale,
-        )
-
+    # -- overrides ----------------------------------------------------------------
     def replace(self, **changes: Any) -> TrainConfig:
-        """A copy with fields changed (unknown names raise ValueError)."""
-        fields = {f.name for f in dataclasses.fields(self)}
-        unknown = set(changes) - fields
-        if unknown:
-            raise ValueError(f"unknown TrainConfig field(s) {sorted(unknown)}")
-        return dataclasses.replace(self, **{k: _coerce(k, v) for k, v in changes.items()})
+        """A copy with fields changed: `replace(**{"sac.num_envs": 512})` by dotted path, or a whole
+        concern, `replace(sac=SACConfig(...))` (unknown names raise ValueError)."""
+        return self.with_overrides(changes)
 
-    def validate(self, num_devices: int = 1) -> TrainConfig:
-        """Check every value before anything is compiled; returns self."""
-        def need(cond: bool, field: str, rule: str) -> None:
-            if not cond:
-                raise ValueError(f"TrainConfig.{field} {rule}, got {getattr(self, field)!r}")
-
-        need(self.param_preset in PARAM_PRESETS, "param_preset", f"must be one of {sorted(PARAM_PRESETS)}")
-        for f in ("num_envs", "updates_per_step", "batch_size", "buffer_size", "total_steps", "chunk_steps",
-                  "checkpoint_every", "eval_envs", "episode_length", "refine_envs", "refine_horizon",
-                  "refine_transient_horizon", "refine_episode_length", "refine_chunk", "refine_eval_every"):
-            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f, "must be an integer >= 1")
-        need(self.eval_trajectory in TRAJECTORY_NAMES, "eval_trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
-        need(0.0 < self.lr_end_fraction <= 1.0, "lr_end_fraction", "must be in (0, 1]")
-        need(math.isfinite(self.eval_seconds) and self.eval_seconds > 5.0, "eval_seconds", "must be > 5 (s)")
-        need(self.learning_starts >= 0, "learning_starts", "must be >= 0")
-        for f in ("refine_iterations", "refine_transient_envs"):
-            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 0, f, "must be an integer >= 0")
-        need(self.eval_every >= 0, "eval_every", "must be >= 0")
-        need(self.buffer_size % self.num_envs == 0, "buffer_size", f"must be a multiple of num_envs ({self.num_envs})")
-        need(self.buffer_size >= self.num_envs * 2, "buffer_size", "must hold at least two env steps")
-        need(self.num_envs % num_devices == 0, "num_envs", f"must be divisible by the {num_devices} devices")
-        need(self.batch_size % num_devices == 0, "batch_size", f"must be divisible by the {num_devices} devices")
-        need(self.eval_envs % num_devices == 0, "eval_envs", f"must be divisible by the {num_devices} devices")
-        for f in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale", "obs_error_scale",
-                  "obs_velocity_scale", "reward_distance_scale", "refine_lr", "refine_grad_clip", "refine_huber"):
-            need(math.isfinite(getattr(self, f)) and getattr(self, f) > 0, f, "must be finite and > 0")
-        need(0.0 < self.gamma < 1.0, "gamma", "must be in (0, 1)")
-        need(0.0 < self.tau <= 1.0, "tau", "must be in (0, 1]")
-        need(0.0 <= self.random_action_prob <= 1.0, "random_action_prob", "must be in [0, 1]")
-        need(all(w >= 1 for w in self.actor_hidden) and len(self.actor_hidden) >= 1, "actor_hidden",
-             "must be one or more positive widths")
-        need(all(w >= 1 for w in self.critic_hidden) and len(self.critic_hidden) >= 1, "critic_hidden",
-             "must be one or more positive widths")
-        need(isinstance(self.randomize_params, bool), "randomize_params", "must be true or false")
-        need(0.0 <= self.param_corner_fraction <= 1.0, "param_corner_fraction", "must be in [0, 1]")
-        need(len(self.param_corner_high) in (0, len(randomization.PARAM_SCALE_RANGES))
-             and all(0.0 <= p <= 1.0 for p in self.param_corner_high), "param_corner_high",
-             f"must be empty or {len(randomization.PARAM_SCALE_RANGES)} probabilities in [0, 1] "
-             f"(one per field of {', '.join(randomization.PARAM_SCALE_RANGES)})")
-        need(0.0 <= self.refine_clip_gradient <= 1.0, "refine_clip_gradient", "must be in [0, 1]")
-        need(math.isfinite(self.refine_relative_floor) and self.refine_relative_floor >= 0, "refine_relative_floor",
-             "must be finite and >= 0 (0: the plain mean)")
-        need(math.isfinite(self.refine_transient_weight) and self.refine_transient_weight > 0,
-             "refine_transient_weight", "must be finite and > 0")
-        need(self.randomize_params or self.param_corner_fraction == 0.0, "param_corner_fraction",
-             "needs randomize_params = true")
-        need(self.param_corner_fraction > 0.0 or not self.param_corner_high, "param_corner_high",
-             "has no effect with param_corner_fraction = 0")
-        need(0.0 <= self.param_corner_spread <= 0.5, "param_corner_spread",
-             "must be in [0, 0.5] (above, the bands at the two ends of a range overlap)")
-        need(self.param_corner_fraction > 0.0 or self.param_corner_spread == 0.0, "param_corner_spread",
-             "has no effect with param_corner_fraction = 0")
-        need(0.0 <= self.param_focus_fraction <= 1.0, "param_focus_fraction", "must be in [0, 1]")
-        need(self.randomize_params or self.param_focus_fraction == 0.0, "param_focus_fraction",
-             "needs randomize_params = true")
-        need(self.param_focus_fraction == 0.0 or bool(self.param_focus), "param_focus_fraction",
-             "draws from param_focus, which is empty")
-        need(self.param_focus_fraction > 0.0 or not self.param_focus, "param_focus",
-             "has no effect with param_focus_fraction = 0")
-        for label in self.param_focus:
+    def with_overrides(self, changes: Mapping[str, Any]) -> TrainConfig:
+        """A copy with the fields named by dotted path ("sac.num_envs", "task.failed_rotors")
+        set; a bare group name ("sac") takes a whole sub-config. Lists become tuples (TOML, JSON).
+        Unknown names raise ValueError; an old flat name is pointed to its dotted path."""
+        whole: dict[str, Any] = {}
+        fields: dict[str, dict[str, Any]] = {}
+        for key, value in changes.items():
+            group, dot, name = key.partition(".")
+            cls = _GROUPS.get(group)
+            if cls is None or (dot and name not in cls.__dataclass_fields__):
+                hint = f"; it is now {LEGACY_FIELDS[key]!r}" if key in LEGACY_FIELDS else ""
+                known = ", ".join(cls.__dataclass_fields__) if cls is not None else ", ".join(_GROUPS)
+                raise ValueError(f"unknown TrainConfig field {key!r}{hint} "
+                                 f"({group if cls is not None else 'TrainConfig'} has: {known})")
+            if not dot:
+                if not isinstance(value, cls):
+                    raise ValueError(f"TrainConfig.{group} must be a {cls.__name__}, got {type(value).__name__}")
+                whole[group] = value
+            else:
+                fields.setdefault(group, {})[name] = _coerce(cls, name, value)
+        for group, values in fields.items():
             try:
-                randomization.parse_vehicle_label(label)
-            except ValueError as err:
-                need(False, "param_focus", f"has a label it cannot read ({err})")
-        need(math.isfinite(self.refine_smoothness) and self.refine_smoothness >= 0, "refine_smoothness",
-             "must be finite and >= 0")
-        need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
-        need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
-        self.env_config()  # EnvConfig validates the task fields
+                whole[group] = dataclasses.replace(whole.get(group, getattr(self, group)), **values)
+            except ValueError as err:  # EnvConfig checks its fields as it is built
+                raise ValueError(str(err).replace("EnvConfig.", "task.")) from None
+        return dataclasses.replace(self, **whole)
+
+    # -- checks ---------------------------------------------------------------------
+    def validate(self, num_devices: int = 1) -> TrainConfig:
+        """Check every value before anything is compiled (each concern's own fields, then the
+        rules across them); returns self."""
+        for group, cls in _GROUPS.items():
+            if not isinstance(getattr(self, group), cls):
+                raise ValueError(f"TrainConfig.{group} must be a {cls.__name__}, got {getattr(self, group)!r}")
+            if cls is not EnvConfig:  # EnvConfig checks its fields as it is built
+                try:
+                    getattr(self, group).validate()
+                except TypeError as err:  # a value of the wrong type (a string for a number, say)
+                    raise ValueError(f"{group}: a field has a value of the wrong type ({err}): "
+                                     f"{getattr(self, group)!r}") from None
+        length = self.task.episode_length
+        if not (isinstance(length, int) and length >= 1):
+            raise ValueError(f"task.episode_length must be an integer >= 1 for training, got {length!r}")
+        # SPEC section 4: a crash must cost at least the worst discounted future of staying in the
+        # air, worst_step / (1 - gamma) <= worst_step * (1 + crash_penalty_steps).
+        steps, gamma = self.task.crash_penalty_steps, self.sac.gamma
+        if (steps + 1) * (1.0 - gamma) < 1.0 - 1e-9:
+            raise ValueError(f"task.crash_penalty_steps must be >= 1 / (1 - sac.gamma) - 1 = {1 / (1 - gamma) - 1:.6g} "
+                             f"(so a crash costs more than staying airborne; ceil(1 / (1 - gamma)) = "
+                             f"{math.ceil(1 / (1 - gamma))} as before), got {steps!r}")
+        for field, value in (("sac.num_envs", self.sac.num_envs), ("sac.batch_size", self.sac.batch_size),
+                             ("eval.envs", self.eval.envs)):
+            if value % num_devices:
+                raise ValueError(f"{field} must be divisible by the {num_devices} devices, got {value!r}")
         return self
 
+    # -- files ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Every field, as JSON-ready values (config.json)."""
-        return dataclasses.asdict(self)
+        """Every field, nested by concern, as JSON-ready values (config.json)."""
+        return {group: dataclasses.asdict(getattr(self, group)) for group in _GROUPS}
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
-        """The config with these fields set on the defaults (unknown names are an error)."""
-        return cls().replace(**values)
+    def from_dict(cls, values: Mapping[str, Any]) -> TrainConfig:
+        """The config with these fields set on the defaults: nested ({"sac": {"num_envs": 512}})
+        or, from a run made before the split, flat ({"num_envs": 512}: `LEGACY_FIELDS`).
+        Unknown names are an error naming the field."""
+        if any(key not in _GROUPS for key in values):
+            return cls().with_overrides(flat_to_dotted(values))
+        dotted = {}
+        for group, fields in values.items():
+            if not isinstance(fields, Mapping):
+                raise ValueError(f"TrainConfig.{group} must be a table of {_GROUPS[group].__name__} fields, "
+                                 f"got {fields!r}")
+            dotted.update({f"{group}.{name}": value for name, value in fields.items()})
+        return cls().with_overrides(dotted)
 
     def save(self, path: str | Path) -> None:
-        """Write the config as JSON (a run's config.json)."""
+        """Write the config as nested JSON (a run's config.json; `python -m quadjax.train --config` reads it)."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
-        """Read a config written by `save`."""
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Read a config written by `save`, or the flat config.json of a run made before the split."""
+        try:
+            values = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path} is not JSON: {err}") from None
+        if not isinstance(values, dict):
+            raise ValueError(f"{path} holds no config (a JSON object)")
+        try:
+            return cls.from_dict(values)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: {err}") from None
 
 
-def _coerce(name: str, value: Any) -> Any:
-    """Turn list values (TOML, JSON) into the tuples the frozen config uses."""
-    field_type = str(TrainConfig.__dataclass_fields__[name].type)
-    if isinstance(value, list) and field_type.startswith("tuple"):
+_GROUPS: dict[str, type] = {"run": RunConfig, "task": EnvConfig, "vehicle": VehicleConfig, "sac": SACConfig,
+                            "refine": RefineConfig, "eval": EvalConfig}
+"""TrainConfig's concerns: field name -> class."""
+
+LEGACY_FIELDS: dict[str, str] = {
+    **{name: f"run.{name}" for name in ("name", "seed", "run_root", "init_from", "total_steps", "chunk_steps",
+                                        "checkpoint_every", "tensorboard", "policy_snapshots")},
+    **{name: f"task.{name}" for name in ("failed_rotors", "trajectories", "wind_range", "episode_length", "tilt_deg",
+                                         "body_rate_max", "velocity_max", "pwm_noise", "reward_distance_scale",
+                                         "crash_penalty_steps")},
+    "param_preset": "vehicle.preset", "randomize_params": "vehicle.randomize",
+    **{f"param_{name}": f"vehicle.{name}" for name in ("corner_fraction", "corner_high", "corner_spread", "focus",
+                                                       "focus_fraction")},
+    **{name: f"sac.{name}" for name in SACConfig.__dataclass_fields__},
+    **{f"refine_{name}": f"refine.{name}" for name in RefineConfig.__dataclass_fields__},
+    **{f"eval_{name}": f"eval.{name}" for name in EvalConfig.__dataclass_fields__},
+}
+"""The flat TrainConfig field names of runs made before the split -> their dotted paths."""
+
+
+def flat_to_dotted(values: Mapping[str, Any]) -> dict[str, Any]:
+    """An old flat config (config.json of a run made before the split) as dotted overrides.
+    Its `crash_penalty_steps = None` meant ceil(1 / (1 - gamma)), that config's gamma."""
+    unknown = sorted(set(values) - set(LEGACY_FIELDS))
+    if unknown:
+        raise ValueError(f"unknown field(s) {unknown} in a flat (pre-split) config; a config is nested by concern "
+                         f"({', '.join(_GROUPS)}) or uses the old flat names")
+    dotted = {LEGACY_FIELDS[name]: value for name, value in values.items()}
+    if dotted.get("task.crash_penalty_steps", 0) is None:
+        dotted["task.crash_penalty_steps"] = math.ceil(1.0 / (1.0 - dotted.get("sac.gamma", SACConfig.gamma)))
+    return dotted
+
+
+def _coerce(cls: type, name: str, value: Any) -> Any:
+    """Turn list values (TOML, JSON) into the tuples the frozen configs use."""
+    if isinstance(value, list) and str(cls.__dataclass_fields__[name].type).startswith("tuple"):
         return tuple(value)
     return value
-
-
-def parse_field_value(name: str, text: str) -> Any:
-    """The value of TrainConfig field `name` written as the command-line string `text`, read
-    by the field's declared type: "none" (where the field may be None), comma- or
-    space-separated tuples, booleans as 1/0, true/false, yes/no, on/off; an integer may be
-    written as a float ("1e6"). Raises ValueError naming the option (`--name expects ...`)."""
-    field = TrainConfig.__dataclass_fields__.get(name)
-    if field is None:
-        raise ValueError(f"unknown TrainConfig field {name!r}")
-    kind = str(field.type)
-    if text.lower() == "none" and "None" in kind:
-        return None
-    if kind.startswith("tuple"):
-        items = [x for x in text.replace(",", " ").split() if x]
-        if "..." not in kind and len(items) != kind.count(",") + 1:
-            raise ValueError(f"--{name} expects {kind.count(',') + 1} comma-separated values ({kind}), got {text!r}")
-    try:
-        if kind.startswith("tuple"):
-            inner = float if "float" in kind else int if "int" in kind else str
-            return tuple(inner(x) for x in items)
-        if kind.startswith("bool"):
-            if text.lower() in ("1", "true", "yes", "on"):
-                return True
-            if text.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(text)
-        if kind.startswith("int"):
-            return int(float(text)) if float(text).is_integer() else int(text)
-        if kind.startswith("float"):
-            return float(text)
-        return text
-    except ValueError:
-        raise ValueError(f"--{name} expects {kind}, got {text!r}") from None
 
 
 def _preset_dir() -> Path:
@@ -413,14 +537,19 @@ def list_presets() -> list[str]:
 
 
 def load_preset(name: str) -> TrainConfig:
-    """The TrainConfig of preset `name` (a file train/NAME.toml), or of a TOML path."""
+    """The TrainConfig of preset `name` (a file train/NAME.toml, nested by concern: [run],
+    [task], [vehicle], [sac], [refine], [eval]), or of a TOML path; run.name defaults to the
+    file's name."""
     path = Path(name)
     if path.suffix != ".toml" or not path.exists():
         path = _preset_dir() / f"{name}.toml"
         if not path.exists():
             raise ValueError(f"unknown preset {name!r}; available presets: {list_presets()}")
     values = tomllib.loads(path.read_text())
-    values.setdefault("name", path.stem)
+    if all(key in _GROUPS for key in values):
+        values.setdefault("run", {}).setdefault("name", path.stem)
+    else:
+        values.setdefault("name", path.stem)
     try:
         return TrainConfig.from_dict(values)
     except (TypeError, ValueError) as err:

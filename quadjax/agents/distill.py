@@ -61,22 +61,31 @@ class DistillConfig:
     buffer_size: int = 131_072
     """Observations (with the teacher's actions) kept for regression (a multiple of num_envs)."""
     batch_size: int = 1024
+    """Observations per student gradient step."""
     lr: float = 1e-3
+    """Initial Adam learning rate of the student (cosine decay to 1% over the iterations)."""
     beta_iterations: int = 1000
     """Iterations over which the teacher's share of the driving falls linearly from 1 to 0."""
     student_hidden: tuple[int, ...] = (128, 128)
+    """Student hidden layer widths."""
     chunk: int = 100
     """Iterations per jitted call."""
     seed: int = 0
+    """Seed of the student's initialisation and of the flights."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "num_envs", "steps_per_iteration", "buffer_size", "batch_size", "chunk"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
-                raise ValueError(f"DistillConfig.{name} must be an integer >= 1, got {getattr(self, name)!r}")
+                raise ValueError(f"distill.{name} must be an integer >= 1, got {getattr(self, name)!r}")
         if self.buffer_size % self.num_envs:
-            raise ValueError(f"DistillConfig.buffer_size must be a multiple of num_envs ({self.num_envs})")
-        if not (self.lr > 0 and self.beta_iterations >= 0):
-            raise ValueError("DistillConfig.lr must be > 0 and beta_iterations >= 0")
+            raise ValueError(f"distill.buffer_size must be a multiple of distill.num_envs ({self.num_envs}), "
+                             f"got {self.buffer_size!r}")
+        if not self.lr > 0:
+            raise ValueError(f"distill.lr must be > 0, got {self.lr!r}")
+        if not (isinstance(self.beta_iterations, int) and self.beta_iterations >= 0):
+            raise ValueError(f"distill.beta_iterations must be an integer >= 0, got {self.beta_iterations!r}")
+        if not (self.student_hidden and all(isinstance(w, int) and w >= 1 for w in self.student_hidden)):
+            raise ValueError(f"distill.student_hidden must be one or more positive widths, got {self.student_hidden!r}")
 
 
 @struct.dataclass
@@ -114,7 +123,7 @@ def make_distiller(task: TrainConfig, config: DistillConfig, env: QuadrotorEnv,
     `teacher` is the rotor-1 teacher: a policy `teacher(obs) -> action` on the raw observation
     of one vehicle, or a `quadjax.rollout.evaluation.Controller` (`init(n)`, `step(memory, obs)` on
     batches) whose memory is carried per vehicle and reset with its episode."""
-    student = sac.Actor(hidden=config.student_hidden, action_size=4, init_log_std=task.init_log_std)
+    student = sac.Actor(hidden=config.student_hidden, action_size=4, init_log_std=task.sac.init_log_std)
     train_env = wrap_for_training(env)
     # Adam with a cosine decay to 1% of lr over the run: the late steps fit the fine detail.
     optimizer = optax.adam(optax.cosine_decay_schedule(config.lr, config.iterations, alpha=0.01))

@@ -4,13 +4,13 @@ SAC's deterministic policy is an integrator on the PWMs (the action is a PWM
 increment), and it comes to rest wherever its output crosses zero: a few
 centimetres off the goal, the same offset for every seed. The simulator is pure
 JAX, so the closed loop (vehicle + policy) is differentiable, and the error itself
-can be descended: each iteration flies a batch of vehicles for `refine_horizon`
+can be descended: each iteration flies a batch of vehicles for `refine.horizon`
 steps with the deterministic policy and takes an Adam step on
 
-    mean over steps and vehicles of  huber(|p_goal - p|) + refine_smoothness * sum_i (u_i,t - u_i,t-1)^2
+    mean over steps and vehicles of  huber(|p_goal - p|) + refine.smoothness * sum_i (u_i,t - u_i,t-1)^2
 
-(m^2; huber is the square up to `refine_huber` m and linear beyond; the second term
-keeps the PWMs from chattering; with `refine_relative_floor` > 0 each vehicle's mean over
+(m^2; huber is the square up to `refine.huber` m and linear beyond; the second term
+keeps the PWMs from chattering; with `refine.relative_floor` > 0 each vehicle's mean over
 the steps is weighted by 1 / (floor + that mean), so vehicles pull by their relative error
 and a precise one is not drowned by one far off), back-propagated through the
 dynamics of the window (truncated backpropagation through time). The flights go on
@@ -19,21 +19,21 @@ windows cover the whole episode: the transient after the failure and the long ho
 
 Those flights spend most of their time hovering, so a policy that diverges in the
 spin-up after the failure from a few starts would keep crashing there. With
-`refine_transient_envs > 0` each step also flies that many fresh failures for
-`refine_transient_horizon` steps and adds the same mean with the plain squared error
+`refine.transient_envs > 0` each step also flies that many fresh failures for
+`refine.transient_horizon` steps and adds the same mean with the plain squared error
 (no Huber cap, so a vehicle drifting off weighs in proportion), times
-`refine_transient_weight`. Measured on a SAC policy whose hover check had 2 crashing
+`refine.transient_weight`. Measured on a SAC policy whose hover check had 2 crashing
 seeds (both diverging 1.4-4.4 s after the failure): refining the continuing flights
 alone, even with the squared error, left 1 of 128 evaluation seeds crashing; with 64
 fresh failures of 3 s per step every evaluation from step 100 on was crash-free, and
 the hover check passed (0 of 100, worst 0.056 m).
 
 The task is the training config's own (rotors, goals, wind, start states, vehicle
-randomisation), with `refine_episode_length`-step episodes.
+randomisation), with `refine.episode_length`-step episodes.
 
 Only the actor's weights change; the exported policy has the same format.
-`make_refiner` builds the jitted step (`refine_chunk` iterations in one `lax.scan`).
-`quadjax.runs.training.train` runs it after SAC when `refine_iterations > 0`
+`make_refiner` builds the jitted step (`refine.chunk` iterations in one `lax.scan`).
+`quadjax.runs.training.train` runs it after SAC when `refine.iterations > 0`
 (`refine_run`: evaluations, the log and the exported files); `python -m quadjax refine`
 (`quadjax.cli.refine`) refines an existing run or policy file.
 """
@@ -79,10 +79,10 @@ def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
 
 
 def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
-    """The training task with `refine_episode_length`-step episodes, vmapped and auto-resetting,
-    its PWM clip passing `refine_clip_gradient` where it clips."""
-    env_config = dataclasses.replace(config.env_config(config.refine_episode_length),
-                                     pwm_clip_gradient=config.refine_clip_gradient)
+    """The training task with `refine.episode_length`-step episodes, vmapped and auto-resetting,
+    its PWM clip passing `refine.clip_gradient` where it clips."""
+    env_config = dataclasses.replace(config.task, episode_length=config.refine.episode_length,
+                                     pwm_clip_gradient=config.refine.clip_gradient)
     return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
 
 
@@ -97,7 +97,7 @@ class Refiner(NamedTuple):
 
 def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]) -> Refiner:
     """`init(actor_params, key) -> RefineState`; `chunk(state) -> (state, metrics)`, which runs
-    `refine_chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
+    `refine.chunk` iterations and returns their mean loss, squared error (m^2) and |PWM
     change| per step; `loss_and_grad(actor_params, env_state, key)`: one window's loss and its
     gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
     continuing-flight (Huber) and fresh-failure (plain) squared errors and each continuing
@@ -105,9 +105,9 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
     exported behaviour (`quadjax.policy.networks.deterministic_action`)."""
     env = refine_env(config, base)
-    optimizer = optax.chain(optax.clip_by_global_norm(config.refine_grad_clip), optax.adam(config.refine_lr))
-    weight = config.refine_smoothness
-    crash_distance = config.env_config().crash_distance
+    optimizer = optax.chain(optax.clip_by_global_norm(config.refine.grad_clip), optax.adam(config.refine.lr))
+    weight = config.refine.smoothness
+    crash_distance = config.task.crash_distance
 
     def fly(actor_params, env_state, horizon: int, delta: float):
         """`horizon` closed-loop steps; per step and vehicle: (huber error, squared PWM change, |PWM change|)."""
@@ -127,23 +127,23 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         return jnp.mean(sq + weight * smooth, axis=0)
 
     def continuing_term(costs):
-        """The plain mean of the vehicles' costs, or (`refine_relative_floor` > 0) their mean weighted
+        """The plain mean of the vehicles' costs, or (`refine.relative_floor` > 0) their mean weighted
         by 1 / (floor + cost), the weights scaled to mean 1 and held constant."""
-        if not config.refine_relative_floor:
+        if not config.refine.relative_floor:
             return jnp.mean(costs)
-        w = jax.lax.stop_gradient(1.0 / (config.refine_relative_floor + costs))
+        w = jax.lax.stop_gradient(1.0 / (config.refine.relative_floor + costs))
         return jnp.sum(w * costs) / jnp.sum(w)
 
     def window(actor_params, env_state, key):
-        final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine_horizon, config.refine_huber)
+        final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine.horizon, config.refine.huber)
         costs = vehicle_costs(sq, smooth)
         loss = continuing_term(costs)
         transient_sq = jnp.zeros(())
-        if config.refine_transient_envs:
+        if config.refine.transient_envs:
             # Fresh failures, flown through the spin-up; squared error up to the crash distance.
-            fresh = env.reset(jax.random.split(key, config.refine_transient_envs))
-            _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine_transient_horizon, crash_distance)
-            loss = loss + config.refine_transient_weight * jnp.mean(tsq + weight * tsmooth)
+            fresh = env.reset(jax.random.split(key, config.refine.transient_envs))
+            _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine.transient_horizon, crash_distance)
+            loss = loss + config.refine.transient_weight * jnp.mean(tsq + weight * tsmooth)
             transient_sq = jnp.mean(tsq)
         return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq, costs)
 
@@ -155,18 +155,18 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
                           iterations=state.iterations + 1, key=key)
         metrics = {"loss": loss, "squared_error": sq, "pwm_change": du}
-        if config.refine_transient_envs:
+        if config.refine.transient_envs:
             metrics["transient_squared_error"] = tsq
         return new, metrics
 
     def init(actor_params, key: jax.Array) -> RefineState:
         key, reset_key = jax.random.split(key)
-        env_state = env.reset(jax.random.split(reset_key, config.refine_envs))
+        env_state = env.reset(jax.random.split(reset_key, config.refine.envs))
         return RefineState(actor=actor_params, opt_state=optimizer.init(actor_params), env_state=env_state,
                            iterations=jnp.zeros((), jnp.int32), key=key)
 
     def chunk(state: RefineState) -> tuple[RefineState, dict]:
-        state, metrics = jax.lax.scan(one, state, None, length=config.refine_chunk)
+        state, metrics = jax.lax.scan(one, state, None, length=config.refine.chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
     def default_key(key):
@@ -201,7 +201,7 @@ def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, ca
         cache["refiner"] = trainer_refiner(trainer)
     refiner = cache["refiner"]
     state = refiner.init(actor_params, jax.random.PRNGKey(seed + 3_000_017))
-    for _ in range(-(-steps // config.refine_chunk)):
+    for _ in range(-(-steps // config.refine.chunk)):
         state, _ = refiner.chunk(state)
     return jax.device_get(state.actor)
 

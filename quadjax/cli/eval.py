@@ -13,18 +13,21 @@ or the actor of a training checkpoint) and for the relaxed-hover baseline
 m/s, mass, inertia and thrust coefficient scaled by 0.8..1.2, on the hover). Writes
 `report.md` (one page, with the figures), `summary.md`, `summary.json` and the PNGs
 into --out; with --readme, rewrites that README's results region from the report; with
---video, also renders the saddle (--video-case) of each controller with MuJoCo (`quadjax.report.render`).
-The suite is `quadjax.report.suite.run_suite`, the report `quadjax.report.tables.write_report`.
+--video, also renders the saddle (--video-case) of each controller with MuJoCo (`quadjax.report.render`;
+offscreen, `MUJOCO_GL=egl` on a headless machine; without OpenGL it says so and the rest of the
+evaluation runs). The suite is `quadjax.report.suite.run_suite`, the report `quadjax.report.tables.write_report`.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import shlex
 import sys
 import time
 from pathlib import Path
+from typing import Literal
 
+from quadjax.cli._tyro import parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.render import RenderUnavailable
 from quadjax.report.suite import run_suite, write_videos
@@ -34,43 +37,60 @@ from quadjax.runs.loading import load_policy
 from quadjax.sim.params import PRESETS
 from quadjax.sim.trajectories import MANEUVERS
 
-__all__ = ["build_parser", "main"]
+__all__ = ["Args", "main"]
+
+PROG = "python -m quadjax.eval"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax.eval` command line."""
-    parser = argparse.ArgumentParser(prog="python -m quadjax.eval", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog=__doc__.split("\n\n", 1)[1])
-    parser.add_argument("--policy", required=True, help="exported policy (.npz), training run directory or "
-                        "checkpoint (.msgpack)")
-    parser.add_argument("--out", help="report directory (default: eval/<policy name>)")
-    parser.add_argument("--seeds", type=int, default=100, help="perturbed starts per case (default 100)")
-    parser.add_argument("--duration", type=float, default=40.0, help="seconds per run (default 40, SPEC section 5)")
-    parser.add_argument("--maneuvers", default=",".join(MANEUVERS), help=f"comma list (default {','.join(MANEUVERS)})")
-    parser.add_argument("--wind", type=float, default=2.0, help="wind level V (m/s) of the wind cases; 0: none")
-    parser.add_argument("--no-sweep", action="store_true", help="skip the robustness sweep")
-    parser.add_argument("--sweep-maneuver", default="hover", help="maneuver of the robustness sweep (default hover)")
-    parser.add_argument("--no-baseline", action="store_true", help="evaluate the policy only")
-    parser.add_argument("--preset", default="paper", help="parameter preset the policy must match (default paper)")
-    parser.add_argument("--failed-rotor", type=int, default=1, help="rotor that fails at t = 0 (1..4, default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the perturbations and wind directions")
-    parser.add_argument("--readme", help="also rewrite this README's results region from the report")
-    parser.add_argument("--video", action="store_true", help="also render seed 0 of --video-case for each controller "
-                        "with MuJoCo (offscreen, MUJOCO_GL=egl on a headless machine) into --out as "
-                        "<case>_<controller>.gif; without OpenGL, says so and the rest of the evaluation runs")
-    parser.add_argument("--video-case", help="maneuver of the videos (default saddle, or the first of --maneuvers)")
-    parser.add_argument("--video-format", default="gif", choices=("gif", "mp4"), help="gif (default) or mp4 "
-                        "(needs ffmpeg: pip install imageio-ffmpeg)")
-    return parser
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """The options of `python -m quadjax.eval`."""
+
+    policy: str
+    """exported policy (.npz), training run directory or checkpoint (.msgpack)"""
+    out: str | None = None
+    """report directory (None: eval/<policy name>)"""
+    seeds: int = 100
+    """perturbed starts per case"""
+    duration: float = 40.0
+    """seconds per run (SPEC section 5: 40)"""
+    maneuvers: tuple[str, ...] = tuple(MANEUVERS)
+    """maneuvers to fly (space- or comma-separated)"""
+    wind: float = 2.0
+    """wind level V (m/s) of the wind cases; 0: no wind cases"""
+    sweep: bool = True
+    """run the robustness sweep (wind, mass, inertia, thrust coefficient)"""
+    sweep_maneuver: str = "hover"
+    """maneuver of the robustness sweep"""
+    baseline: bool = True
+    """also evaluate the classical relaxed-hover baseline on the same seeds"""
+    param_preset: str = "paper"
+    """vehicle parameter preset (quadjax.sim.params.PRESETS) the policy must match"""
+    failed_rotor: int = 1
+    """rotor 1..4 that fails at t = 0"""
+    seed: int = 0
+    """seed of the perturbations and wind directions"""
+    readme: str | None = None
+    """also rewrite this README's results region from the report"""
+    video: bool = False
+    """also render seed 0 of --video-case for each controller with MuJoCo into --out (<case>_<controller>.gif)"""
+    video_case: str | None = None
+    """maneuver of the videos (None: saddle, or the first of --maneuvers)"""
+    video_format: Literal["gif", "mp4"] = "gif"
+    """video format (mp4 needs ffmpeg: pip install imageio-ffmpeg)"""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """The parsed command line (`tyro`; a parse error or --help exits, status 2 or 0)."""
+    return parse(Args, argv, PROG, __doc__)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run `python -m quadjax.eval`; returns the exit status (2: a bad argument or input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     try:
-        maneuvers = tuple(m.strip() for m in args.maneuvers.split(",") if m.strip())
+        maneuvers = tuple(m.strip() for item in args.maneuvers for m in item.split(",") if m.strip())
         if not maneuvers:
             raise EvalError("--maneuvers names no maneuver")
         for m in (*maneuvers, args.sweep_maneuver):
@@ -84,8 +104,8 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--wind must be >= 0, got {args.wind}")
         if args.failed_rotor not in (1, 2, 3, 4):
             raise EvalError(f"--failed-rotor must be 1..4, got {args.failed_rotor}")
-        if args.preset not in PRESETS:
-            raise EvalError(f"unknown parameter preset {args.preset!r}; choose from {', '.join(sorted(PRESETS))}")
+        if args.param_preset not in PRESETS:
+            raise EvalError(f"unknown parameter preset {args.param_preset!r}; choose from {', '.join(sorted(PRESETS))}")
         video_case = args.video_case or ("saddle" if "saddle" in maneuvers else maneuvers[0])
         if args.video and video_case not in maneuvers:
             raise EvalError(f"--video-case {video_case!r} is not one of --maneuvers ({', '.join(maneuvers)})")
@@ -96,12 +116,12 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--out {out} is a file, not a directory")
         if args.readme:
             readme_text(args.readme)  # a missing file or region is found before the suite runs, not after
-        command = "python -m quadjax.eval " + " ".join(shlex.quote(a) for a in argv)
+        command = f"{PROG} " + " ".join(shlex.quote(a) for a in argv)
         t0 = time.perf_counter()
         results = run_suite(policy, policy_name="policy", seeds=args.seeds, duration_s=args.duration,
-                            maneuvers=maneuvers, wind_level=args.wind, sweep=not args.no_sweep,
-                            sweep_maneuver=args.sweep_maneuver, preset=args.preset,
-                            failed_rotor=args.failed_rotor, seed=args.seed, baseline=not args.no_baseline,
+                            maneuvers=maneuvers, wind_level=args.wind, sweep=args.sweep,
+                            sweep_maneuver=args.sweep_maneuver, preset=args.param_preset,
+                            failed_rotor=args.failed_rotor, seed=args.seed, baseline=args.baseline,
                             command=command, policy_path=source)
         results["suite_seconds"] = time.perf_counter() - t0
         report = write_report(results, out)

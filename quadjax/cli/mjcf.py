@@ -8,24 +8,25 @@ Writes `model_xml()` of the `paper` preset (`quadjax.report.mjcf`) to the packag
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import sys
 
+from quadjax.cli._tyro import parse
 from quadjax.report.mjcf import write_asset
 
-__all__ = ["build_parser", "main"]
+__all__ = ["Args", "main"]
+
+PROG = "python -m quadjax mjcf"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax mjcf` command line (no options)."""
-    return argparse.ArgumentParser(prog="python -m quadjax mjcf", description=__doc__.split("\n\n")[0],
-                                   formatter_class=argparse.RawDescriptionHelpFormatter,
-                                   epilog=__doc__.split("\n\n", 1)[1])
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """The options of `python -m quadjax mjcf` (none)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run `python -m quadjax mjcf`; returns the exit status."""
-    build_parser().parse_args(argv)
+    parse(Args, argv, PROG, __doc__)
     print(f"wrote {write_asset()}")
     return 0
 

@@ -1,23 +1,23 @@
 """Refine a trained policy by gradient descent through the differentiable simulator.
 
     python -m quadjax refine --policy runs/paper_hover-seed0-20261213-120000
-    python -m quadjax refine --policy policies/paper_hover.npz --iterations 600 --set refine_lr=3e-5
+    python -m quadjax refine --policy policies/paper_hover.npz --iterations 600 --refine.lr 3e-5
     python -m quadjax refine --policy policies/tracking.networks.msgpack --preset tracking
 
 (also `python -m quadjax.cli.refine`). The starting policy is a training run directory
 (its best evaluated actor, else its policy.npz, on the run's own config), an exported
 policy (.npz, on the preset that trained it, from its metadata, or `--preset`), or a
-checkpoint or networks file (.msgpack, with `--preset`). The refinement
-(`quadjax.agents.refine`, run by `quadjax.runs.training.refine_run`) writes refine.csv,
-refined_policy.npz (its best evaluation, the starting policy included) and
-refine_last_policy.npz (the last iterate) to `--out`: by default the run directory, or
-runs/refine-NAME-TIME.
+checkpoint or networks file (.msgpack, with `--preset`). Every field of that config can
+be overridden as in `python -m quadjax.train` (`--refine.lr 3e-5 --refine.huber 0.1`).
+The refinement (`quadjax.agents.refine`, run by `quadjax.runs.training.refine_run`)
+writes refine.csv, refined_policy.npz (its best evaluation, the starting policy included)
+and refine_last_policy.npz (the last iterate) to `--out`: by default the run directory,
+or RUN_ROOT/refine-NAME-TIME.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shlex
 import sys
 import time
@@ -29,9 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from quadjax.agents.config import TrainConfig, load_preset, parse_field_value
+from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
 from quadjax.agents.refine import actor_params_from_policy
 from quadjax.agents.sac.trainer import make_trainer
+from quadjax.cli.train import describe, parse_config
 from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.runs.training import TrainingDiverged, refine_run
 
@@ -61,37 +62,21 @@ def _start(args: argparse.Namespace) -> tuple[TrainConfig, Any, str]:
     return load_preset(preset), policy, str(path)
 
 
-def _overrides(items: list[str]) -> dict[str, Any]:
-    """FIELD=VALUE strings as TrainConfig values (parsed as the training command does; a value
-    it cannot read ends the command with status 2)."""
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or name not in fields:
-            raise ValueError(f"--set expects FIELD=VALUE with a TrainConfig field, got {item!r}")
-        try:
-            out[name] = parse_field_value(name, value)
-        except ValueError as err:
-            print(f"error: {err}", file=sys.stderr)
-            raise SystemExit(2) from None
-    return out
-
-
 def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax refine` command line."""
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
-    parser.add_argument("--policy", required=True, help="training run directory, an exported policy (.npz), or a "
-                        "checkpoint or networks file (.msgpack, with --preset)")
+    """The options of `python -m quadjax refine` read before the config's fields (`--help`
+    goes on to tyro, which lists those)."""
+    parser = argparse.ArgumentParser(prog=PROG, add_help=False, allow_abbrev=False)
+    parser._optionals.title = "the starting policy and the output"
+    parser.add_argument("--policy", help="training run directory, an exported policy (.npz), or a "
+                        "checkpoint or networks file (.msgpack, with --preset); required")
     parser.add_argument("--preset", help="task to refine on (default: the run's config, or the preset that "
                         "trained the .npz, from its metadata)")
-    parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine_iterations, "
+    parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine.iterations, "
                         "or 600 where that is 0)")
     parser.add_argument("--out", help="output directory for refine.csv and refined_policy.npz "
-                        "(default: the run directory, or runs/refine-NAME-TIME)")
-    parser.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
-                        help="TrainConfig overrides, e.g. --set refine_lr=3e-5 refine_huber=0.1")
-    parser.add_argument("--no_progress", action="store_true")
+                        "(default: the run directory, or RUN_ROOT/refine-NAME-TIME)")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                        help="show a progress bar (default: on)")
     return parser
 
 
@@ -99,24 +84,31 @@ def main(argv: list[str] | None = None) -> int:
     """`python -m quadjax refine`: refine a run's best actor or an exported policy on its task;
     returns the exit status (2: a bad argument or input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    wants_help = any(a in ("-h", "--help") for a in rest)
     try:
-        config, start, source = _start(args)
-        iterations = args.iterations if args.iterations is not None else (config.refine_iterations or 600)
-        if iterations < 1:
-            raise ValueError(f"--iterations must be >= 1, got {iterations}")
+        if args.policy is None and not wants_help:
+            raise ValueError("--policy is required (a run directory, an exported .npz, or a .msgpack with --preset)")
+        if args.policy is None:  # --help alone: the fields on the preset's (or the default preset's) values
+            config, start, source = load_preset(args.preset or DEFAULT_PRESET), None, ""
+        else:
+            config, start, source = _start(args)
         if isinstance(start, Policy):
             widths = tuple(int(w.shape[1]) for w in start.weights[:-1])
-            config = config.replace(actor_hidden=widths)
-        config = config.replace(refine_iterations=iterations, **_overrides(args.set))
-        config.validate()
+            config = config.replace(**{"sac.actor_hidden": widths})
+        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
+        if iterations < 1:
+            raise ValueError(f"--iterations must be >= 1, got {iterations}")
+        config = config.replace(**{"refine.iterations": iterations}).validate()
         trainer = make_trainer(config)
         if isinstance(start, Policy):
             for name, got, want in (("obs_mean", start.obs_mean, trainer.obs_mean),
                                     ("obs_std", start.obs_std, trainer.obs_std)):
                 if not np.allclose(got, np.asarray(want)):
                     raise ValueError(f"the policy's {name} differs from the task config's observation scaling")
-            actor = actor_params_from_policy(start, config.init_log_std)
+            actor = actor_params_from_policy(start, config.sac.init_log_std)
         else:
             try:
                 saved = serialization.msgpack_restore(Path(start).read_bytes())["state"]["replicated"]
@@ -128,15 +120,15 @@ def main(argv: list[str] | None = None) -> int:
         elif Path(args.policy).is_dir():
             out = Path(args.policy)
         else:
-            out = Path(config.run_root) / f"refine-{Path(args.policy).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+            out = Path(config.run.run_root) / f"refine-{Path(args.policy).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
         out.mkdir(parents=True, exist_ok=True)
-        print(f"refining {source} on preset {config.name!r} for {iterations} steps "
+        print(f"refining {source} on preset {config.run.name!r} for {iterations} steps "
               f"({PROG} {' '.join(shlex.quote(a) for a in argv)})")
         carried = {}  # what the starting policy says of the SAC run that made it
         if isinstance(start, Policy):
             carried = {k[len("meta_"):]: v for k, v in start.metadata.items()
                        if k in ("meta_env_steps", "meta_updates", "meta_seed")}
-        path = refine_run(trainer, out, actor, progress=not args.no_progress, metadata=carried)
+        path = refine_run(trainer, out, actor, progress=args.progress, metadata=carried)
     except (ValueError, PolicyFileError, TrainingDiverged, KeyError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

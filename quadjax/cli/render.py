@@ -27,46 +27,60 @@ package if installed, else `ffmpeg` on PATH. Also runnable as `python -m quadjax
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
 from pathlib import Path
+from typing import Literal
 
+from quadjax.cli._tyro import parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.render import RenderUnavailable, VideoConfig, render_rollout, simulate
 from quadjax.rollout.evaluation import EvalError
 from quadjax.runs.loading import load_policy
+from quadjax.sim.params import PRESETS
 from quadjax.sim.trajectories import MANEUVERS
 
-__all__ = ["build_parser", "main"]
+__all__ = ["Args", "main"]
+
+PROG = "python -m quadjax render"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax render` command line."""
-    parser = argparse.ArgumentParser(prog="python -m quadjax render", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog=__doc__.split("\n\n", 1)[1])
-    parser.add_argument("--policy", required=True, help="exported policy (.npz), run directory, checkpoint, "
-                        "or 'baseline' (the relaxed-hover controller)")
-    parser.add_argument("--maneuver", default="saddle", help="SPEC maneuver (default saddle)")
-    parser.add_argument("--wind", type=float, default=0.0, help="wind level V (m/s), default 0")
-    parser.add_argument("--seed", type=int, default=0, help="perturbation seed (default 0)")
-    parser.add_argument("--duration", type=float, default=None, help="seconds simulated (default: --end, or 40)")
-    parser.add_argument("--start", type=float, default=0.0, help="first frame's time (s)")
-    parser.add_argument("--end", type=float, default=None, help="last frame's time (s); default the whole flight")
-    parser.add_argument("--fps", type=float, default=10.0)
-    parser.add_argument("--size", default="320x240", help="WIDTHxHEIGHT (default 320x240)")
-    parser.add_argument("--camera", default="overview", choices=("overview", "chase"))
-    parser.add_argument("--preset", default="paper", help="parameter preset (default paper)")
-    parser.add_argument("--failed-rotor", type=int, default=1, help="rotor 1..4 that fails at t = 0 (0: none)")
-    parser.add_argument("--out", required=True, help="output file, .gif or .mp4")
-    return parser
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """The options of `python -m quadjax render`."""
+
+    policy: str
+    """exported policy (.npz), run directory, checkpoint, or 'baseline' (the relaxed-hover controller)"""
+    out: str
+    """output file, .gif or .mp4"""
+    maneuver: str = "saddle"
+    """SPEC maneuver to fly (quadjax.sim.trajectories.MANEUVERS)"""
+    wind: float = 0.0
+    """wind level V (m/s)"""
+    seed: int = 0
+    """perturbation seed (seed N of the evaluation report)"""
+    duration: float | None = None
+    """seconds simulated (None: --end rounded up, or 40)"""
+    start: float = 0.0
+    """time of the first frame (s)"""
+    end: float | None = None
+    """time of the last frame (s; None: the whole flight)"""
+    fps: float = 10.0
+    """frames per second of the video"""
+    size: str = "320x240"
+    """video size WIDTHxHEIGHT (pixels)"""
+    camera: Literal["overview", "chase"] = "overview"
+    """overview: fixed, fits the goal path and the flight; chase: follows the vehicle"""
+    param_preset: str = "paper"
+    """vehicle parameter preset (quadjax.sim.params.PRESETS)"""
+    failed_rotor: int = 1
+    """rotor 1..4 that fails at t = 0 (0: none)"""
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run `python -m quadjax render`; returns the exit status (2: a bad argument or input, 3: no OpenGL)."""
-    args = build_parser().parse_args(argv)
+    args = parse(Args, argv, PROG, __doc__)
     try:
         if args.maneuver not in MANEUVERS:
             raise ValueError(f"unknown maneuver {args.maneuver!r}; choose from {', '.join(MANEUVERS)}")
@@ -74,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
             width, height = (int(v) for v in args.size.lower().split("x"))
         except ValueError as err:
             raise ValueError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from err
+        if args.param_preset not in PRESETS:
+            raise ValueError(f"unknown parameter preset {args.param_preset!r}; "
+                             f"choose from {', '.join(sorted(PRESETS))}")
         if args.failed_rotor not in (0, 1, 2, 3, 4):
             raise ValueError(f"--failed-rotor must be 1..4 (or 0: no failure), got {args.failed_rotor}")
         if args.duration is not None and not args.duration > 0:
@@ -90,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                                      + (f", rotor {args.failed_rotor} failed" if args.failed_rotor
                                         else ", no rotor failed"))
         run = simulate(controller, args.maneuver, wind_level=args.wind, duration_s=duration, seed=args.seed,
-                       preset=args.preset, failed_rotor=args.failed_rotor)
+                       preset=args.param_preset, failed_rotor=args.failed_rotor)
         path = render_rollout(run, args.out, config)
     except RenderUnavailable as err:
         print(f"error: cannot render: {err}", file=sys.stderr)

@@ -22,21 +22,26 @@ second as its reference. Writes `scenarios.md` (one table per scenario, the crit
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import shlex
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+import tyro
 
 from quadjax.baseline import BaselineConfig, BaselineController
+from quadjax.cli._tyro import parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.scenarios import SCENARIOS, ControllerFactory, run_scenarios, scenario_cases, write_scenario_report
 from quadjax.rollout.evaluation import EvalError, check_policy, numpy_controller
 from quadjax.runs.loading import load_policy
 from quadjax.sim.params import make_params
 
-__all__ = ["build_parser", "main"]
+__all__ = ["Args", "main"]
+
+PROG = "python -m quadjax scenarios"
 
 
 def _policy_factory(spec: str, preset: str) -> tuple[str, ControllerFactory]:
@@ -58,30 +63,36 @@ def _baseline_factory(preset: str) -> ControllerFactory:
     return factory
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax scenarios` command line."""
-    parser = argparse.ArgumentParser(prog="python -m quadjax scenarios", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog=__doc__.split("\n\n", 1)[1])
-    parser.add_argument("--policy", action="append", required=True,
-                        help="[NAME=]PATH of an exported policy, run directory or checkpoint; repeat to compare. "
-                             "The first is the one checked against the robust criteria, the second its reference")
-    parser.add_argument("--scenarios", default=",".join(SCENARIOS), help=f"comma list (default {','.join(SCENARIOS)})")
-    parser.add_argument("--out", default="eval/scenarios", help="report directory (default eval/scenarios)")
-    parser.add_argument("--seeds", type=int, default=100, help="perturbed starts per case (default 100)")
-    parser.add_argument("--duration", type=float, default=40.0, help="seconds per run (default 40)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-baseline", action="store_true", help="leave the classical baseline out")
-    parser.add_argument("--preset", default="paper", help="parameter preset the policies must match (default paper)")
-    return parser
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """The options of `python -m quadjax scenarios`."""
+
+    policy: Annotated[tuple[str, ...], tyro.conf.UseAppendAction]
+    """[NAME=]PATH of a policy (.npz, run directory, checkpoint); repeat to compare: first checked, second reference"""
+    scenarios: tuple[str, ...] = tuple(SCENARIOS)
+    """scenarios to fly (space- or comma-separated)"""
+    out: str = "eval/scenarios"
+    """report directory"""
+    seeds: int = 100
+    """perturbed starts per case"""
+    duration: float = 40.0
+    """seconds per run (> 5: rmse is taken over t >= 5 s)"""
+    seed: int = 0
+    """seed of the perturbations and wind directions"""
+    baseline: bool = True
+    """also fly the classical relaxed-hover baseline (designed for each failed rotor)"""
+    param_preset: str = "paper"
+    """vehicle parameter preset (quadjax.sim.params.PRESETS) the policies must match"""
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run `python -m quadjax scenarios`; returns the exit status (2: a bad argument or input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = parse(Args, argv, PROG, __doc__)
     try:
-        names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+        if not args.policy:
+            raise EvalError("--policy is required (repeat it to compare policies)")
+        names = [n.strip() for item in args.scenarios for n in item.split(",") if n.strip()]
         scenario_cases(names)
         if args.seeds < 1:
             raise EvalError(f"--seeds must be >= 1, got {args.seeds}")
@@ -89,18 +100,18 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--out {args.out} is a file, not a directory")
         if not args.duration > 5.0:
             raise EvalError(f"--duration must be > 5 (s; rmse is taken over t >= 5 s), got {args.duration}")
-        controllers = dict(_policy_factory(spec, args.preset) for spec in args.policy)
+        controllers = dict(_policy_factory(spec, args.param_preset) for spec in args.policy)
         if len(controllers) != len(args.policy):
             raise EvalError("two --policy entries have the same name; name them NAME=PATH")
-        if not args.no_baseline:
+        if args.baseline:
             if "baseline" in controllers:
                 raise EvalError("the name 'baseline' is the classical controller's; name the policy otherwise "
                                 "(NAME=PATH) or pass --no-baseline")
-            controllers["baseline"] = _baseline_factory(args.preset)
+            controllers["baseline"] = _baseline_factory(args.param_preset)
         t0 = time.perf_counter()
         results = run_scenarios(controllers, names, seeds=args.seeds, duration_s=args.duration, seed=args.seed)
         results["seconds"] = time.perf_counter() - t0
-        results["command"] = "python -m quadjax scenarios " + " ".join(shlex.quote(a) for a in argv)
+        results["command"] = f"{PROG} " + " ".join(shlex.quote(a) for a in argv)
         policy_names = list(controllers)
         reference = policy_names[1] if len(args.policy) > 1 else None
         path = write_scenario_report(results, args.out, policy_names[0], reference)

@@ -1,97 +1,108 @@
 """Train a single-rotor-failure SAC policy: `python -m quadjax.train`.
 
-    python -m quadjax.train                         # default preset, CPU-sized
-    python -m quadjax.train --preset tracking --seed 3 --num_envs 512
+    python -m quadjax.train                                  # default preset, CPU-sized
+    python -m quadjax.train --preset tracking --run.seed 3 --sac.num-envs 512
+    python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
     python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
 
-(also `python -m quadjax.cli.train`). Each run writes to its own directory
-(`quadjax.runs.training`): `config.json` (the resolved config), `metrics.csv` (one row
-per chunk), TensorBoard events in `tb/`, PNG plots of the training curves,
-`checkpoint.msgpack` (atomic, the whole training state), `policy.npz` (the exported
-policy, SPEC section 6, at the last checkpoint) and `best_policy.npz` (the policy of the
-best evaluation so far) with its networks in `best_networks.msgpack` (a warm start for
-another run: `--init_from`), and with `refine_iterations > 0` `refined_policy.npz` (that
-policy refined through the simulator, `quadjax.agents.refine`: the one to fly) with its
-log `refine.csv`. A run killed at any moment resumes from its last checkpoint with
-`--resume`, with nothing lost or duplicated in `metrics.csv`.
+(also `quadjax train` and `python -m quadjax.cli.train`). The starting config is a preset
+(`--preset`, default paper_hover), a run's config.json (`--config`) or, with `--resume`,
+the interrupted run's own; every field of `quadjax.agents.config.TrainConfig` can then be
+set by its dotted, dashed path (`--sac.num-envs 512`, `--task.failed-rotors 1 2`,
+`--run.no-tensorboard`; tuples as separate words). `--help` lists them, each with its type
+and the starting config's value (`--preset tracking --help`: tracking's).
+
+Each run writes to its own directory (`quadjax.runs.training`): `config.json` (the resolved
+config, nested; `--config` takes it back), `metrics.csv` (one row per chunk), TensorBoard
+events in `tb/`, PNG plots of the training curves, `checkpoint.msgpack` (atomic, the whole
+training state), `policy.npz` (the exported policy, SPEC section 6, at the last checkpoint)
+and `best_policy.npz` (the policy of the best evaluation so far) with its networks in
+`best_networks.msgpack` (a warm start for another run: `--run.init-from`), and with
+`refine.iterations > 0` `refined_policy.npz` (that policy refined through the simulator,
+`quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
+moment resumes from its last checkpoint with `--resume`, with nothing lost or duplicated in
+`metrics.csv`.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
-import dataclasses
-import inspect
 import sys
+from pathlib import Path
 
-from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset, parse_field_value
+import tyro
+
+from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.runs.checkpoint import CheckpointError
 from quadjax.runs.training import TrainingDiverged, train
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "load_start", "parse_config", "main"]
 
-
-def _field_docs() -> dict[str, str]:
-    """Field docstrings of TrainConfig (the string under each field)."""
-    source = inspect.getsource(TrainConfig)
-    tree = ast.parse(source)
-    docs: dict[str, str] = {}
-    body = tree.body[0].body
-    for node, nxt in zip(body, body[1:]):
-        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split())
-    return docs
-
-
-_FIELD_DOCS = _field_docs()
+PROG = "python -m quadjax.train"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The `python -m quadjax.train` command line."""
-    parser = argparse.ArgumentParser(
-        prog="python -m quadjax.train", description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Any TrainConfig field can be set with --field value; tuples as comma lists (--failed_rotors 1,2).")
-    parser.add_argument("--preset", default=DEFAULT_PRESET,
-                        help=f"training preset in train/ ({', '.join(list_presets())})")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint")
-    parser.add_argument("--run_dir", help="directory for this run (default: runs/NAME-seedS-TIME)")
-    parser.add_argument("--no_progress", action="store_true", help="no progress bar")
-    default = load_preset(DEFAULT_PRESET)
-    for field in dataclasses.fields(TrainConfig):
-        doc = (TrainConfig.__dataclass_fields__[field.name].metadata.get("doc")
-               or _FIELD_DOCS.get(field.name, ""))
-        value = getattr(default, field.name)
-        shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
-        parser.add_argument(f"--{field.name}", metavar=field.name.upper(),
-                            help=f"{doc} ({DEFAULT_PRESET}: {shown}; another preset may set it)".replace("%", "%%"))
+    """The options read before the config's fields: where the config starts, and the run's
+    directory and progress bar (`--help` goes on to tyro, which lists the fields)."""
+    parser = argparse.ArgumentParser(prog=PROG, add_help=False, allow_abbrev=False)
+    parser._optionals.title = "the starting config and the run"
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--preset", help=f"training preset in train/ ({', '.join(list_presets())}; "
+                       f"default {DEFAULT_PRESET})")
+    start.add_argument("--config", metavar="FILE", help="a run's config.json (or a preset-style TOML file)")
+    start.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint, "
+                       "on its own config.json")
+    parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME)")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
+                        help="show a progress bar (default: on)")
     return parser
 
 
-def _parse(name: str, text: str):
-    """`parse_field_value`, a value it cannot read ending the command with status 2."""
-    try:
-        return parse_field_value(name, text)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+def describe(parser: argparse.ArgumentParser, summary: str) -> str:
+    """tyro's description: `summary`, the pre-parsed options' help, and how the fields read."""
+    options = parser.format_help().split("\n\n", 1)[-1].strip()
+    return (f"{summary}\n\n{options}\n\nThe options below set the starting config's fields (their defaults "
+            f"shown are its values): tuples as separate words, booleans as --x / --no-x.")
+
+
+def load_start(args: argparse.Namespace) -> TrainConfig:
+    """The starting config of `--preset`, `--config` or `--resume` (ValueError naming the problem)."""
+    if args.resume:
+        path = Path(args.resume) / "config.json"
+        if not path.is_file():
+            raise ValueError(f"{args.resume} is not a quadjax run directory (no config.json)")
+        return TrainConfig.load(path)
+    if args.config:
+        path = Path(args.config)
+        if not path.is_file():
+            raise ValueError(f"--config: no file {path}")
+        return load_preset(str(path)) if path.suffix == ".toml" else TrainConfig.load(path)
+    return load_preset(args.preset or DEFAULT_PRESET)
+
+
+def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str) -> TrainConfig:
+    """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated.
+    A flag tyro cannot read ends the command with status 2 (tyro's own message); a value
+    that fails `validate` raises ValueError naming the field."""
+    config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
+    return config.validate()
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run `python -m quadjax.train`; returns the exit status (2: a bad argument or input)."""
-    args = build_parser().parse_args(argv)
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    overrides = {name: _parse(name, value) for name, value in vars(args).items()
-                 if name in fields and value is not None}
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    wants_help = any(a in ("-h", "--help") for a in rest)
     try:
+        start = load_start(args)
+        if args.resume and rest and not wants_help:
+            raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
+        config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
         if args.resume:
-            if overrides:
-                raise ValueError(f"--resume uses the run's saved config; do not pass {sorted(overrides)}")
-            run_dir = train(run_dir=args.resume, resume=True, progress=not args.no_progress)
+            run_dir = train(run_dir=args.resume, resume=True, progress=args.progress)
         else:
-            config = load_preset(args.preset).replace(**overrides)
-            config.validate()
-            run_dir = train(config, run_dir=args.run_dir, progress=not args.no_progress)
+            run_dir = train(config, run_dir=args.run_dir, progress=args.progress)
     except (ValueError, TrainingDiverged, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -47,6 +47,11 @@ def _by_case(metrics: list[dict]) -> dict[str, dict]:
     return {m["case"]: m for m in metrics}
 
 
+def _touches_down(metrics: dict) -> bool:
+    """Whether a case's metrics hold touchdown figures (a maneuver that ends on the ground, such as land)."""
+    return "touchdown_speed_mean" in metrics
+
+
 def _main_cases(results: dict) -> list[str]:
     return results["main_cases"]
 
@@ -62,7 +67,8 @@ def summary_table(results: dict) -> str:
             lines.append(f"| {case} | {name} | {m['crashes']}/{m['seeds']} | {fmt(m['rmse_mean_flown'])} | "
                          f"{fmt(m['rmse_worst_flown'])} | {fmt(m['max_err_mean'])} | {fmt(m['max_err_worst'])} | "
                          f"{fmt(m['yaw_rate_mean'], 1)} |")
-    land = [c for c in _main_cases(results) if c.startswith("land")]
+    first_metrics = _by_case(results["controllers"][names[0]]["metrics"])
+    land = [c for c in _main_cases(results) if _touches_down(first_metrics[c])]
     if land:
         lines += ["", "| case | controller | touchdown speed mean (m/s) | worst (m/s) "
                   "| touchdown horizontal error mean (m) | worst (m) |", "|---|---|---|---|---|---|"]
@@ -337,12 +343,13 @@ def readme_section(report_dir: str | Path, readme_dir: str | Path) -> str:
             cells += [f"{m['crashes']}/{m['seeds']}",
                       f"{fmt(_num(m['rmse_mean_flown']))} / {fmt(_num(m['rmse_worst_flown']))}"]
         lines.append(f"| {case} | " + " | ".join(cells) + " |")
-    land = [c for c in s["main_cases"] if c == "land"]
+    first_metrics = {mm["case"]: mm for mm in s["controllers"][names[0]]["metrics"]}
+    land = [c for c in s["main_cases"] if _touches_down(first_metrics[c]) and not first_metrics[c].get("wind_level")]
     land_line = ""
     if land:
         parts = []
         for n in names:
-            m = {mm["case"]: mm for mm in s["controllers"][n]["metrics"]}["land"]
+            m = {mm["case"]: mm for mm in s["controllers"][n]["metrics"]}[land[0]]
             parts.append(f"{n} {fmt(_num(m['touchdown_speed_mean']))} m/s and "
                          f"{fmt(_num(m['touchdown_horizontal_error_mean']))} m")
         land_line = "Landing (mean touchdown vertical speed and horizontal error): " + "; ".join(parts) + ".\n\n"

@@ -13,9 +13,10 @@ of a single vmapped batch, the metrics are accumulated inside the scan (a 40 s
 run of thousands of vehicles would not fit in memory as a full record) and the
 whole trajectory is kept only for the first `record` seeds of each case (for
 figures). Seed i starts from the same perturbation and wind direction in every
-case and for every controller. A `Controller` may keep memory between steps
-(`init(n)`, `step(state, obs) -> (action, state)`); `numpy_controller` wraps a
-stateless NumPy policy and `jax_controller` a traceable `fn(obs, key)`.
+case and for every controller. Both fly through `quadjax.rollout.engine.fly`, which also
+holds the `Controller` interface (`numpy_controller`, `jax_controller`, re-exported here) and
+the per-vehicle figures by name (`VEHICLE_METRICS`). How a maneuver ends (land: at 20 s, with
+touchdown figures) is read from `quadjax.sim.trajectories.MANEUVER_REGISTRY`.
 
 `check_policy` tells whether a policy was made for a parameter preset; `EvalError` is the
 error of a bad evaluation request (the suite, the scenarios and their command lines raise it).
@@ -24,19 +25,30 @@ error of a bad evaluation request (the suite, the scenarios and their command li
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from quadjax.rollout.engine import Rollout, rollout
-from quadjax.sim import trajectories
+from quadjax.rollout.engine import (
+    Controller,
+    NumpyPolicy,
+    Rollout,
+    _numpy_policy_fn,
+    fly,
+    jax_controller,
+    numpy_controller,
+    record_metrics,
+    rollout,
+    vehicle_metrics,
+)
 from quadjax.sim.params import QuadParams, make_params
 from quadjax.sim.randomization import PARAM_TAGS, SPEC_START, UPSET_START, scale_params
-from quadjax.sim.trajectories import HOLD_TIME, LAND_DEPTH, LAND_RATE, MANEUVERS
+from quadjax.sim.trajectories import HOLD_TIME, MANEUVERS, ends_on_the_ground, maneuver_end_time
 from quadjax.task.env import EnvConfig, QuadrotorEnv
 
 if TYPE_CHECKING:
@@ -48,18 +60,8 @@ __all__ = ["run_maneuver", "maneuver_metrics", "hover_check", "HOVER_CHECK_RMSE"
 
 HOVER_CHECK_RMSE = 0.1
 """Worst-seed hover rmse (m) a policy must reach, with no crash, to pass."""
-LAND_END_TIME = HOLD_TIME + LAND_DEPTH / LAND_RATE
-"""Land: the rotors are cut and the run ends at t = 20 s (SPEC section 5)."""
-
-NumpyPolicy = Callable[[np.ndarray], np.ndarray]
-
-
-def _numpy_policy_fn(policy: NumpyPolicy) -> Callable:
-    def fn(obs: jax.Array, key: jax.Array) -> jax.Array:
-        shape = jax.ShapeDtypeStruct(obs.shape[:-1] + (4,), jnp.float32)
-        return jax.pure_callback(lambda o: np.asarray(policy(np.asarray(o)), np.float32), shape, obs,
-                                 vmap_method="broadcast_all")
-    return fn
+LAND_END_TIME = maneuver_end_time("land")
+"""Land: the rotors are cut and the run ends at t = 20 s (SPEC section 5; `MANEUVER_REGISTRY`)."""
 
 
 def _check_maneuver(maneuver: str) -> None:
@@ -98,30 +100,25 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
 
 
 def _window_bounds(maneuver: str, dt: float) -> tuple[int, int | None]:
-    """First and last row index (inclusive; None: to the end) of the metric window."""
+    """First and last row index (inclusive; None: to the end) of the metric window: from HOLD_TIME to the
+    maneuver's end (`quadjax.sim.trajectories.maneuver_end_time`) or the end of the flight."""
     first = int(round(HOLD_TIME / dt))
-    last = int(round(LAND_END_TIME / dt)) if maneuver == "land" else None
-    return first, last
+    end = maneuver_end_time(maneuver)
+    return first, (int(round(end / dt)) if np.isfinite(end) else None)
 
 
-def _window_rows(rows: np.ndarray, crashed: np.ndarray) -> np.ndarray:
-    """Each seed's rows in the metric window, as the divisor of its means: NaN for a flight that
-    ended before the window (t >= 5 s) without crashing, which has no metrics (never a perfect 0);
-    at least 1 otherwise (a crash's rmse counts as inf in `summarize_seeds` anyway)."""
-    return np.where((rows == 0) & ~crashed, np.nan, np.maximum(rows, 1))
-
-
-def summarize_seeds(maneuver: str, crashed: np.ndarray, rmse: np.ndarray, max_err: np.ndarray, yaw: np.ndarray,
-                    touchdown_speed: np.ndarray | None = None,
-                    touchdown_horizontal: np.ndarray | None = None) -> dict[str, Any]:
-    """SPEC section 5 summary of per-seed figures (arrays of shape (seeds,)).
+def summarize_seeds(maneuver: str, per_seed: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """SPEC section 5 summary of the per-seed figures of one case (`quadjax.rollout.engine.VEHICLE_METRICS`,
+    arrays of shape (seeds,)).
 
     rmse of a crashed seed counts as inf in rmse_mean/rmse_worst (the trainer's
     pass test); `*_flown` figures are over the seeds that did not crash (nan if
-    all crashed). Touchdown figures (land) are over the seeds that did not crash."""
-    crashed = np.asarray(crashed, bool)
-    rmse = np.where(crashed, np.inf, np.asarray(rmse, float))
-    max_err = np.asarray(max_err, float)
+    all crashed). Touchdown figures (a maneuver that ends on the ground: land) are over the
+    seeds that did not crash."""
+    crashed = np.asarray(per_seed["crashed"], bool)
+    rmse = np.where(crashed, np.inf, np.asarray(per_seed["rmse"], float))
+    max_err = np.asarray(per_seed["max_err"], float)
+    yaw = per_seed["yaw_rate"]
     ok = ~crashed
 
     def over_ok(x: np.ndarray, fn) -> float:
@@ -139,8 +136,9 @@ def summarize_seeds(maneuver: str, crashed: np.ndarray, rmse: np.ndarray, max_er
         "max_err_worst": float(np.max(max_err)),
         "yaw_rate_mean": float(np.mean(yaw)),
     }
-    if maneuver == "land":
-        speed, horiz = np.abs(np.asarray(touchdown_speed, float)), np.asarray(touchdown_horizontal, float)
+    if ends_on_the_ground(maneuver):
+        speed = np.abs(np.asarray(per_seed["touchdown_speed"], float))
+        horiz = np.asarray(per_seed["touchdown_horizontal"], float)
         out["touchdown_speed_mean"] = over_ok(speed, np.mean)
         out["touchdown_speed_worst"] = over_ok(speed, np.max)
         out["touchdown_horizontal_error_mean"] = over_ok(horiz, np.mean)
@@ -157,27 +155,7 @@ def maneuver_metrics(run: Rollout, maneuver: str = "hover", dt: float = 0.01) ->
     land the touchdown vertical speed and horizontal error (the last row of the
     episode: the step on which the rotors are cut)."""
     _check_maneuver(maneuver)
-    active = np.asarray(run.active) > 0.5
-    err = np.asarray(run.error)
-    crashed = np.asarray(run.crashed).max(axis=0) > 0.5
-    crashed |= ~np.all(np.isfinite(np.asarray(run.position)), axis=(0, 2))
-    rows = np.arange(err.shape[0])
-    first, last = _window_bounds(maneuver, dt)
-    window = (rows >= first)[:, None] & active
-    if last is not None:
-        window &= (rows <= last)[:, None]
-    n = _window_rows(window.sum(axis=0), crashed)
-    err0 = np.where(window, np.nan_to_num(err), 0.0)
-    rmse = np.sqrt((err0**2).sum(axis=0) / n)
-    max_err = np.where(np.isnan(n), np.nan, err0.max(axis=0))
-    yaw = np.where(window, np.abs(np.nan_to_num(np.asarray(run.yaw_rate))), 0.0).sum(axis=0) / n
-    speed = horiz = None
-    if maneuver == "land":
-        end = np.clip(active.sum(axis=0) - 1, 0, err.shape[0] - 1)  # last row of each episode
-        idx = np.arange(err.shape[1])
-        speed = np.asarray(run.velocity)[end, idx, 2]
-        horiz = np.linalg.norm((np.asarray(run.goal) - np.asarray(run.position))[end, idx, :2], axis=-1)
-    return summarize_seeds(maneuver, crashed, rmse, max_err, yaw, speed, horiz)
+    return summarize_seeds(maneuver, record_metrics(run, *_window_bounds(maneuver, dt)))
 
 
 def hover_check(policy: NumpyPolicy, seeds: int = 100, threshold: float = HOVER_CHECK_RMSE,
@@ -202,7 +180,7 @@ def check_policy(policy: Policy, preset: str, params: Any, action_scale: float =
     """The policy must have been made for this preset and the SPEC action convention."""
     if policy.preset != preset:
         raise EvalError(f"the policy was trained for parameter preset {policy.preset!r}, not {preset!r} "
-                        f"(pass --preset {policy.preset} to evaluate it there)")
+                        f"(pass --param-preset {policy.preset} to evaluate it there)")
     for name, got, want in (("action_scale", policy.action_scale, action_scale),
                             ("w_max", policy.w_max, float(params.w_max)),
                             ("u_hover", policy.u_hover, float(params.u_hover))):
@@ -273,42 +251,6 @@ class Case:
         return scale_params(params, {field: float(getattr(self, name)) for name, field, _ in _SCALES})
 
 
-class Controller(Protocol):
-    """A batch controller with memory: raw SPEC observations (N, 22) in, actions (N, 4) out.
-
-    Both methods must be traceable by JAX (`step` runs inside the simulator's scan)."""
-
-    def init(self, num: int) -> Any:
-        """Memory of `num` vehicles before their first step (a pytree of (num, ...) arrays)."""
-
-    def step(self, state: Any, obs: jax.Array) -> tuple[jax.Array, Any]:
-        """Action for each vehicle, and the new memory."""
-
-
-@dataclasses.dataclass(frozen=True)
-class _StatelessController:
-    fn: Callable[[jax.Array, jax.Array], jax.Array]
-    seed: int = 0
-
-    def init(self, num: int) -> jax.Array:
-        return jnp.zeros((num,), jnp.uint32)  # a step counter: fresh policy keys per step
-
-    def step(self, state: jax.Array, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        key = jax.random.fold_in(jax.random.PRNGKey(self.seed), state[0])
-        return self.fn(obs, key), state + 1
-
-
-def numpy_controller(policy: NumpyPolicy) -> Controller:
-    """A stateless NumPy policy obs (N, 22) -> action (N, 4) as a `Controller`,
-    called once per step on the whole batch through `jax.pure_callback`."""
-    return _StatelessController(_numpy_policy_fn(policy))
-
-
-def jax_controller(fn: Callable[[jax.Array, jax.Array], jax.Array], seed: int = 0) -> Controller:
-    """A traceable stateless policy `fn(obs, key) -> action` as a `Controller`."""
-    return _StatelessController(fn, seed)
-
-
 @dataclasses.dataclass
 class CaseRun:
     """Result of `run_cases`."""
@@ -317,7 +259,7 @@ class CaseRun:
     metrics: list[dict[str, Any]]
     """SPEC section 5 summary of each case (`summarize_seeds`), in `cases` order."""
     per_seed: dict[str, np.ndarray]
-    """Per-vehicle figures, (cases, seeds): crashed, rmse, max_err, yaw_rate, touchdown_speed, touchdown_horizontal."""
+    """Per-vehicle figures by name (`quadjax.rollout.engine.VEHICLE_METRICS`), (cases, seeds) each."""
     record: Rollout
     """Whole trajectories of the first `record` seeds of each case, (T + 1, cases * record, ...)."""
     record_per_case: int
@@ -340,13 +282,11 @@ def _stack_params(items: list[QuadParams]) -> QuadParams:
 def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, duration_s: float = 40.0,
               seed: int = 0, params: QuadParams | None = None, failed_rotor: int = 1,
               record: int = 1) -> CaseRun:
-    """Run every case with `seeds` perturbed starts, all in one jitted, vmapped scan.
+    """Run every case with `seeds` perturbed starts, all in one jitted, vmapped scan (`engine.fly`).
 
     SPEC section 5: failure of `failed_rotor` at t = 0, `duration_s` s (land ends at
     20 s), crash when the state is non-finite or the goal error exceeds 3 m. Returns
     the metrics of each case and the trajectories of its first `record` seeds."""
-    import time
-
     if not cases:
         raise ValueError("run_cases needs at least one Case")
     if seeds < 1:
@@ -357,7 +297,6 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     steps = int(round(duration_s / dt))
     record = max(0, min(record, seeds))
     n_cases = len(cases)
-    num = n_cases * seeds
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=("hover",),
                        episode_length=steps)
     env = QuadrotorEnv(config, base, randomize_params=lambda key, p: p)  # steps with info["params"]
@@ -368,8 +307,7 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     kinds = jnp.asarray([MANEUVERS.index(c.maneuver) for c in cases], jnp.int32)[case_of]
     winds = jnp.asarray([c.wind_level for c in cases], jnp.float32)[case_of]
     first = int(round(HOLD_TIME / dt))
-    last_row = jnp.asarray([int(round(LAND_END_TIME / dt)) if c.maneuver == "land" else steps for c in cases],
-                           jnp.int32)[case_of]
+    last_row = jnp.asarray([_window_bounds(c.maneuver, dt)[1] or steps for c in cases], jnp.int32)[case_of]
     seed_keys = jax.random.split(jax.random.PRNGKey(seed), seeds)
     keys = seed_keys[np.tile(np.arange(seeds), n_cases)]
     rec_idx = jnp.asarray((np.arange(n_cases)[:, None] * seeds + np.arange(record)[None]).ravel(), jnp.int32)
@@ -382,80 +320,21 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         return env.reset_to(key, params=vehicle, failed_rotor=rotor, trajectory_kind=kind, wind_level=wind,
                             start=start)
 
-    step = jax.vmap(env.step)
-
-    def wind_of(state):
-        t = state.pipeline_state.step.astype(jnp.float32) * dt
-        return jax.vmap(trajectories.wind_velocity)(state.info["wind_level"], state.info["wind_direction"], t)
-
-    def record_row(state, wind, active):
-        quad = state.pipeline_state.quad
-        row = {"position": quad.position, "goal": state.info["goal"], "velocity": quad.velocity,
-               "quaternion": quad.quaternion, "body_rates": quad.body_rates, "pwm": state.pipeline_state.pwm,
-               "rotor_speed": quad.rotor_speed, "wind": wind, "reward": state.reward, "active": active,
-               "crashed": state.info["crashed"]}
-        return jax.tree.map(lambda a: a[rec_idx], row)
-
     @jax.jit
     def run(keys, vehicles, kinds, winds, last_row, rotors, starts):
         state = jax.vmap(reset_one)(keys, vehicles, kinds, winds, rotors, starts)
-        zeros = jnp.zeros(num, jnp.float32)
-        acc = {"sq": zeros, "count": zeros, "max": zeros, "yaw": zeros, "crashed": zeros, "vz": zeros,
-               "horiz": zeros}
-        active = jnp.ones(num, jnp.float32)
-        row0 = record_row(state, wind_of(state) * 0.0, active)
-
-        def body(carry, i):
-            state, cstate, active, acc = carry
-            action, cstate = controller.step(cstate, state.obs)
-            wind = wind_of(state)
-            new = step(state, action)
-            keep = active > 0.5
-            new = jax.tree.map(lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)), a, b),
-                               new, state)
-            quad = new.pipeline_state.quad
-            e = new.info["goal"] - quad.position
-            err = jnp.linalg.norm(jnp.nan_to_num(e), axis=-1)
-            win = keep & (i >= first) & (i <= last_row)
-            crashed = jnp.maximum(acc["crashed"], jnp.where(keep, new.info["crashed"], 0.0))
-            acc = {
-                "sq": acc["sq"] + jnp.where(win, err * err, 0.0),
-                "count": acc["count"] + win,
-                "max": jnp.maximum(acc["max"], jnp.where(win, err, 0.0)),
-                "yaw": acc["yaw"] + jnp.where(win, jnp.abs(jnp.nan_to_num(quad.body_rates[:, 2])), 0.0),
-                "crashed": crashed,
-                "vz": jnp.where(keep, quad.velocity[:, 2], acc["vz"]),
-                "horiz": jnp.where(keep, jnp.linalg.norm(jnp.nan_to_num(e[:, :2]), axis=-1), acc["horiz"]),
-            }
-            row = record_row(new, wind, active)
-            active = active * (1.0 - new.done)
-            return (new, cstate, active, acc), row
-
-        carry = (state, controller.init(num), active, acc)
-        (_, _, _, acc), rows = jax.lax.scan(body, carry, jnp.arange(1, steps + 1))
-        full = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b], axis=0), row0, rows)
-        return acc, full, state.info["failed_rotor"][rec_idx]
+        flight = fly(env, controller, state, steps, record=rec_idx, window=(first, last_row))
+        return flight.accumulators, flight.record, state.info["failed_rotor"][rec_idx]
 
     args = (keys, vehicles, kinds, winds, last_row, rotors, starts)
     t_compile = time.perf_counter()
     compiled = run.lower(*args).compile()
     compile_seconds = time.perf_counter() - t_compile
     acc, rows, failed = jax.device_get(compiled(*args))
-    shape = (n_cases, seeds)
-    count = _window_rows(acc["count"], acc["crashed"] > 0.5)
-    per_seed = {
-        "crashed": (acc["crashed"] > 0.5).reshape(shape),
-        "rmse": np.sqrt(acc["sq"] / count).reshape(shape),
-        "max_err": np.where(np.isnan(count), np.nan, acc["max"]).reshape(shape),
-        "yaw_rate": (acc["yaw"] / count).reshape(shape),
-        "touchdown_speed": acc["vz"].reshape(shape),
-        "touchdown_horizontal": acc["horiz"].reshape(shape),
-    }
+    per_seed = {name: value.reshape(n_cases, seeds) for name, value in vehicle_metrics(acc).items()}
     metrics = []
     for c, case in enumerate(cases):
-        m = summarize_seeds(case.maneuver, per_seed["crashed"][c], per_seed["rmse"][c], per_seed["max_err"][c],
-                            per_seed["yaw_rate"][c], per_seed["touchdown_speed"][c],
-                            per_seed["touchdown_horizontal"][c])
+        m = summarize_seeds(case.maneuver, {name: value[c] for name, value in per_seed.items()})
         metrics.append({"case": case.label, **dataclasses.asdict(case), **m})
     rec = Rollout(time=np.arange(steps + 1) * dt, failed_rotor=np.asarray(failed), **rows)
     return CaseRun(cases=list(cases), metrics=metrics, per_seed=per_seed, record=rec, record_per_case=record,

@@ -56,7 +56,7 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
 
 def save_networks(path: str | Path, state: Any) -> Path:
     """Write only the learner's networks and temperature (no replay buffer or
-    environments: a few hundred KB) atomically, as a warm start for `init_from`."""
+    environments: a few hundred KB) atomically, as a warm start for `run.init_from`."""
     replicated = jax.device_get(state.replicated)
     nets = {name: serialization.to_state_dict(getattr(replicated, name)) for name in WARM_START_FIELDS}
     atomic_write_bytes(path, serialization.msgpack_serialize({"state": {"replicated": nets}}))
@@ -81,24 +81,25 @@ def warm_start(state: Any, source: str | Path) -> Any:
     if path.is_dir():
         path = path / "checkpoint.msgpack"
     if not path.is_file():
-        raise CheckpointError(f"init_from: no checkpoint at {path}")
+        raise CheckpointError(f"run.init_from: no checkpoint at {path}")
     try:
         saved = serialization.msgpack_restore(path.read_bytes())["state"]["replicated"]
     except Exception as err:  # noqa: BLE001 - msgpack raises many types for bad files
-        raise CheckpointError(f"init_from: checkpoint {path} is corrupt: {err}") from err
+        raise CheckpointError(f"run.init_from: checkpoint {path} is corrupt: {err}") from err
     replicated = state.replicated
     host = jax.device_get(replicated)
     changes = {}
     for name in WARM_START_FIELDS:
         if name not in saved:
-            raise CheckpointError(f"init_from: checkpoint {path} has no {name!r}")
+            raise CheckpointError(f"run.init_from: checkpoint {path} has no {name!r}")
         try:
             value = serialization.from_state_dict(getattr(host, name), saved[name])
         except Exception as err:  # noqa: BLE001
-            raise CheckpointError(f"init_from: {name} in {path} does not match this config's networks: {err}") from err
+            raise CheckpointError(f"run.init_from: {name} in {path} does not match this config's networks: "
+                                  f"{err}") from err
         for got, want in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(getattr(host, name))):
             if np.shape(got) != np.shape(want):
-                raise CheckpointError(f"init_from: {name} in {path} has an array of shape {np.shape(got)} where "
+                raise CheckpointError(f"run.init_from: {name} in {path} has an array of shape {np.shape(got)} where "
                                       f"this config needs {np.shape(want)} (different network widths?)")
         changes[name] = jax.device_put(value, jax.tree.map(lambda x: x.sharding, getattr(replicated, name)))
     return state.replace(replicated=replicated.replace(**changes))

@@ -39,15 +39,14 @@ def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]
         actor = saved["actor_average"] if "actor_average" in saved else saved["actor"]
     except Exception as err:  # noqa: BLE001 - msgpack raises many types for bad files
         raise EvalError(f"checkpoint {ckpt} is corrupt or holds no actor: {err}") from err
-    params = make_params(config.param_preset)
-    mean, std = observation_normalization(getattr(config, "obs_error_scale", 1.0),
-                                          getattr(config, "obs_velocity_scale", 1.0))
+    params = make_params(config.vehicle.preset)
+    mean, std = observation_normalization(config.sac.obs_error_scale, config.sac.obs_velocity_scale)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "policy.npz"
         try:
-            export_policy(path, actor, mean, std, action_scale=config.env_config().action_scale,
-                          w_max=float(params.w_max), u_hover=float(params.u_hover), preset=config.param_preset,
-                          metadata={"train_preset": config.name, "seed": config.seed})
+            export_policy(path, actor, mean, std, action_scale=config.task.action_scale,
+                          w_max=float(params.w_max), u_hover=float(params.u_hover), preset=config.vehicle.preset,
+                          metadata={"train_preset": config.run.name, "seed": config.run.seed})
         except (PolicyFileError, KeyError, ValueError) as err:
             raise EvalError(f"checkpoint {ckpt}: its actor cannot be exported as a policy: {err}") from err
         return Policy.load(path), f"{ckpt} (actor)"

@@ -10,7 +10,7 @@ the training curves, `checkpoint.msgpack` (atomic, the whole training state)
 `best_policy.npz` (the policy of the best evaluation so far: fewest crashes,
 then lowest worst-seed rmse; SAC's policies fluctuate from one evaluation to
 the next) with its networks in `best_networks.msgpack` (a warm start for
-another run: `init_from`), and with `refine_iterations > 0`
+another run: `run.init_from`), and with `refine.iterations > 0`
 `refined_policy.npz` (that policy refined through the simulator,
 `quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
 moment resumes from its last checkpoint (`train(run_dir=..., resume=True)`, or
@@ -52,7 +52,7 @@ class TrainingDiverged(RuntimeError):
 
 def _run_dir(config: TrainConfig) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = Path(config.run_root) / f"{config.name}-seed{config.seed}-{stamp}"
+    base = Path(config.run.run_root) / f"{config.run.name}-seed{config.run.seed}-{stamp}"
     path, i = base, 1
     while path.exists():
         path, i = Path(f"{base}-{i}"), i + 1
@@ -111,8 +111,8 @@ def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -
     actor_params = trainer.policy_params(state) if actor_params is None else actor_params
     export_policy(path, actor_params, trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=float(params.w_max),
-                  u_hover=float(params.u_hover), preset=trainer.config.param_preset,
-                  metadata={"train_preset": trainer.config.name, "seed": trainer.config.seed, **extra})
+                  u_hover=float(params.u_hover), preset=trainer.config.vehicle.preset,
+                  metadata={"train_preset": trainer.config.run.name, "seed": trainer.config.run.seed, **extra})
 
 
 def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, resume: bool = False,
@@ -136,7 +136,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
     best_path = run_dir / "best_policy.npz"
 
-    state = trainer.init(jax.random.PRNGKey(config.seed))
+    state = trainer.init(jax.random.PRNGKey(config.run.seed))
     start_chunk = 0
     if resume and ckpt_path.exists():
         restored, start_chunk = load_checkpoint(ckpt_path, state)
@@ -145,21 +145,21 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     elif resume:
         _write_rows(csv_path, [])
     else:
-        if config.init_from:
-            state = warm_start(state, config.init_from)  # fails before the run directory exists
+        if config.run.init_from:
+            state = warm_start(state, config.run.init_from)  # fails before the run directory exists
         run_dir.mkdir(parents=True, exist_ok=False)
         config.save(run_dir / "config.json")
 
     tb = None
-    if config.tensorboard:
+    if config.run.tensorboard:
         from tensorboardX import SummaryWriter
-        tb = SummaryWriter(str(run_dir / "tb"), purge_step=start_chunk * config.chunk_steps or None)
+        tb = SummaryWriter(str(run_dir / "tb"), purge_step=start_chunk * config.run.chunk_steps or None)
 
     bar = None
     if progress:
-        bar = tqdm(total=config.num_chunks * config.chunk_steps * config.num_envs, initial=start_chunk *
-                   config.chunk_steps * config.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
-                   desc=config.name)
+        bar = tqdm(total=config.num_chunks * config.run.chunk_steps * config.sac.num_envs, initial=start_chunk *
+                   config.run.chunk_steps * config.sac.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
+                   desc=config.run.name)
     rows = _read_rows(csv_path, start_chunk)
     best = None
     for previous in rows:
@@ -168,7 +168,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     elapsed_before = float(rows[-1]["wall_time_s"]) if rows else 0.0
     end_chunk = config.num_chunks if stop_after_chunks is None else min(config.num_chunks,
                                                                         start_chunk + stop_after_chunks)
-    eval_key = jax.random.PRNGKey(config.seed + 1_000_003)
+    eval_key = jax.random.PRNGKey(config.run.seed + 1_000_003)
     try:
         for chunk in range(start_chunk, end_chunk):
             t0 = time.perf_counter()
@@ -179,11 +179,12 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             if int(metrics.first_bad_update) >= 0:
                 raise TrainingDiverged(
                     f"non-finite loss or parameter at gradient update {int(metrics.first_bad_update)} "
-                    f"(chunk {chunk}, env steps {chunk * config.chunk_steps}-{(chunk + 1) * config.chunk_steps}); "
+                    f"(chunk {chunk}, env steps {chunk * config.run.chunk_steps}-"
+                    f"{(chunk + 1) * config.run.chunk_steps}); "
                     f"training stopped, the last good checkpoint is kept at {ckpt_path}")
             row: dict[str, Any] = {
                 "chunk": chunk, "env_steps": int(rep.env_steps),
-                "transitions": int(rep.env_steps) * config.num_envs, "updates": int(rep.updates),
+                "transitions": int(rep.env_steps) * config.sac.num_envs, "updates": int(rep.updates),
                 "wall_time_s": round(elapsed_before + time.perf_counter() - t_start, 3),
                 "episode_return": float(metrics.episode_return), "episodes": int(metrics.episodes),
                 "crashes": int(metrics.crashes), "step_reward": float(metrics.step_reward),
@@ -192,34 +193,34 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 "q_mean": float(metrics.q_mean), **describe_throughput(config, seconds),
             }
             last = chunk == config.num_chunks - 1
-            if config.eval_every and ((chunk + 1) % config.eval_every == 0 or last):
+            if config.eval.every and ((chunk + 1) % config.eval.every == 0 or last):
                 ev = jax.device_get(trainer.evaluate(trainer.policy_params(state), jax.random.fold_in(eval_key, chunk)))
                 row.update({k: float(v) for k, v in ev.items()})
                 if _is_better(row, best):
                     best = row
                     _export(trainer, state, best_path, {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
                                                         **{k: row[k] for k in EVAL_FIELDS}})
-                    save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --init_from
+                    save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --run.init-from
             _append_row(csv_path, row)
             if tb is not None:
                 for key, value in row.items():
                     if key != "chunk" and value is not None and math.isfinite(float(value)):
                         tb.add_scalar(key, float(value), int(rep.env_steps))
             if bar is not None:
-                bar.update(config.chunk_steps * config.num_envs)
+                bar.update(config.run.chunk_steps * config.sac.num_envs)
                 bar.set_postfix(ret=f"{row['episode_return']:.1f}", alpha=f"{row['alpha']:.3f}",
                                 upd_s=f"{row['updates_per_s']:.0f}")
-            if (chunk + 1) % config.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
+            if (chunk + 1) % config.run.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
                 save_checkpoint(ckpt_path, state, chunk + 1)
                 counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
                 _export(trainer, state, policy_path, counts)
-                if config.policy_snapshots:
+                if config.run.policy_snapshots:
                     _export(trainer, state, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
                 plot_training_curves(csv_path, run_dir / "training_curves.png")
         if bar is not None:
             bar.close()
             bar = None
-        if end_chunk == config.num_chunks and config.refine_iterations > 0:
+        if end_chunk == config.num_chunks and config.refine.iterations > 0:
             best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
             source = best if best is not None else {"env_steps": int(state.replicated.env_steps),
                                                     "updates": int(state.replicated.updates)}
@@ -252,18 +253,18 @@ def _best_actor(run_dir: Path, trainer, state) -> Any:
 def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                iterations: int | None = None, metadata: dict | None = None) -> Path:
     """Refine `actor_params` through the simulator (`quadjax.agents.refine`), evaluating every
-    `refine_eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
+    `refine.eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
     `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
     the starting policy included, so refining never exports a worse-evaluated policy; and
     `refine_last_policy.npz`, the last iterate (on a task where some evaluation vehicles
     cannot be saved, the crash count stalls and the best stays early: judge the last one with
-    `quadjax.report.scenarios`); with `refine_keep_evaluated`, every evaluated iterate in
+    `quadjax.report.scenarios`); with `refine.keep_evaluated`, every evaluated iterate in
     `refine_policies/`. `metadata`
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     config = trainer.config
-    iterations = config.refine_iterations if iterations is None else iterations
+    iterations = config.refine.iterations if iterations is None else iterations
     refiner = trainer_refiner(trainer)
-    eval_key = jax.random.PRNGKey(config.seed + 2_000_003)  # the same seeds for every evaluation
+    eval_key = jax.random.PRNGKey(config.run.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
 
     def evaluate(params) -> dict:
@@ -277,11 +278,12 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
     best_params, rows = actor_params, [best]
-    state = refiner.init(actor_params, jax.random.PRNGKey(config.seed + 3_000_017))
-    n_chunks = math.ceil(iterations / config.refine_chunk)
+    state = refiner.init(actor_params, jax.random.PRNGKey(config.run.seed + 3_000_017))
+    n_chunks = math.ceil(iterations / config.refine.chunk)
     bar = None
     if progress:
-        bar = tqdm(total=n_chunks * config.refine_chunk, unit="it", dynamic_ncols=True, desc=f"{config.name} refine")
+        bar = tqdm(total=n_chunks * config.refine.chunk, unit="it", dynamic_ncols=True,
+                   desc=f"{config.run.name} refine")
     try:
         for c in range(n_chunks):
             state, metrics = refiner.chunk(state)
@@ -293,9 +295,9 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
                 raise TrainingDiverged(f"refinement became non-finite (loss {row['loss']} or the actor's "
                                        f"parameters) by iteration {row['iteration']}; {out} holds its best "
                                        f"evaluation before that (iteration {best['iteration']})")
-            if (c + 1) % config.refine_eval_every == 0 or c == n_chunks - 1:
+            if (c + 1) % config.refine.eval_every == 0 or c == n_chunks - 1:
                 row.update(evaluate(state.actor))
-                if config.refine_keep_evaluated:
+                if config.refine.keep_evaluated:
                     (run_dir / "refine_policies").mkdir(exist_ok=True)
                     export(run_dir / "refine_policies" / f"iteration_{row['iteration']}.npz", row,
                            jax.device_get(state.actor))
@@ -305,7 +307,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
             rows.append(row)
             _write_rows(csv_path, rows, REFINE_FIELDS)  # an interrupted refinement keeps its log
             if bar is not None:
-                bar.update(config.refine_chunk)
+                bar.update(config.refine.chunk)
                 bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",
                                 best=f"{best['eval_rmse_worst']:.3f}m")
     finally:
@@ -313,7 +315,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
             bar.close()
     if best["eval_crashes"] > 0:
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
-              f"({best['eval_crashes']:g} of {config.eval_envs}, iteration {best['iteration']})", file=sys.stderr)
+              f"({best['eval_crashes']:g} of {config.eval.envs}, iteration {best['iteration']})", file=sys.stderr)
     export(out, best, best_params)
     export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor))
     return out

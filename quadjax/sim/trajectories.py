@@ -10,14 +10,20 @@ a vmapped batch may mix kinds. Positions are world NED (m); altitude is -z.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 __all__ = [
+    "Maneuver",
+    "MANEUVER_REGISTRY",
     "MANEUVERS",
+    "maneuver_end_time",
+    "ends_on_the_ground",
     "TRAJECTORY_NAMES",
     "HOLD_TIME",
     "Trajectory",
@@ -33,10 +39,6 @@ __all__ = [
     "sample_wind_direction",
 ]
 
-MANEUVERS = ("hover", "land", "circle_xy", "circle_yz", "saddle")
-"""The evaluation maneuvers of SPEC section 5, in its order."""
-TRAJECTORY_NAMES = MANEUVERS + ("random", "curve")
-"""Every trajectory kind; "random" and "curve" are the training generators."""
 HOLD_TIME = 5.0
 """Maneuvers hold the goal at the origin for t < HOLD_TIME (s)."""
 CIRCLE_RADIUS = 1.0
@@ -45,6 +47,55 @@ CIRCLE_RATE = 2.0 * math.pi / 20.0
 """omega_c of SPEC section 5 (rad/s): one lap in 20 s."""
 LAND_RATE, LAND_DEPTH = 0.1, 1.5
 """The land goal descends at 0.1 m/s to 1.5 m below the start (SPEC section 5)."""
+
+GoalTerms = Mapping[str, jax.Array]
+"""The terms the SPEC goal paths are made of, computed once per call of `goal_components` (tau = max(t -
+HOLD_TIME, 0), a = CIRCLE_RATE tau): `zero`; `sin_a` = R sin a; `one_minus_cos` = R (1 - cos a);
+`saddle_z` = -0.5 sin 2a; `land_z` = min(LAND_RATE tau, LAND_DEPTH) (m)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Maneuver:
+    """One SPEC section 5 evaluation maneuver: its goal path and how it ends.
+
+    Adding a maneuver is one entry of `MANEUVER_REGISTRY` (and its SPEC section): the
+    environment, the evaluation, its metric window and touchdown figures, the suite and the
+    videos all read it from there."""
+
+    goal: Callable[[GoalTerms], tuple]
+    """(x, y, z) of the goal (world NED, m) from the shared `GoalTerms`."""
+    end_time: float = math.inf
+    """Time (s) at which the maneuver ends by itself, the rotors cut on the ground (land: 20 s); inf: it
+    runs until the flight's duration. A maneuver that ends by itself is scored over [HOLD_TIME, end_time]
+    and also by its touchdown (the vertical speed and horizontal error of its last row)."""
+
+
+MANEUVER_REGISTRY: dict[str, Maneuver] = {
+    "hover": Maneuver(lambda g: (g["zero"], g["zero"], g["zero"])),
+    "land": Maneuver(lambda g: (g["zero"], g["zero"], g["land_z"]), end_time=HOLD_TIME + LAND_DEPTH / LAND_RATE),
+    "circle_xy": Maneuver(lambda g: (g["sin_a"], g["one_minus_cos"], g["zero"])),
+    "circle_yz": Maneuver(lambda g: (g["zero"], g["sin_a"], -g["one_minus_cos"])),
+    "saddle": Maneuver(lambda g: (g["sin_a"], g["one_minus_cos"], g["saddle_z"])),
+}
+"""The evaluation maneuvers of SPEC section 5, in its order (their trajectory kinds are 0, 1, ...)."""
+MANEUVERS = tuple(MANEUVER_REGISTRY)
+"""The evaluation maneuvers' names, in SPEC section 5 order."""
+TRAJECTORY_NAMES = MANEUVERS + ("random", "curve")
+"""Every trajectory kind; "random" and "curve" are the training generators."""
+
+
+def maneuver_end_time(name: str) -> float:
+    """Time (s) at which maneuver `name` ends by itself (inf: it does not)."""
+    if name not in MANEUVER_REGISTRY:
+        raise ValueError(f"unknown maneuver {name!r}; choose one of {list(MANEUVERS)}")
+    return MANEUVER_REGISTRY[name].end_time
+
+
+def ends_on_the_ground(name: str) -> bool:
+    """Whether maneuver `name` ends by itself with a touchdown (land), which is then scored too."""
+    return math.isfinite(maneuver_end_time(name))
+
+
 NUM_WAYPOINTS = 5
 """Waypoints of the random trajectory (the first is the origin)."""
 
@@ -158,10 +209,13 @@ def goal_components(traj: Trajectory, t: jax.Array) -> tuple[jax.Array, jax.Arra
     tau = jnp.maximum(t - HOLD_TIME, 0.0)
     zero = 0.0 * tau
     sin_a, cos_a = _sincos(CIRCLE_RATE * tau)
-    sin_a = CIRCLE_RADIUS * sin_a
-    one_minus_cos = CIRCLE_RADIUS * (1.0 - cos_a)
-    saddle_z = -0.5 * _sincos(2.0 * (CIRCLE_RATE * tau))[0]
-    land_z = jnp.minimum(LAND_RATE * tau, LAND_DEPTH)
+    terms = {
+        "zero": zero,
+        "sin_a": CIRCLE_RADIUS * sin_a,
+        "one_minus_cos": CIRCLE_RADIUS * (1.0 - cos_a),
+        "saddle_z": -0.5 * _sincos(2.0 * (CIRCLE_RATE * tau))[0],
+        "land_z": jnp.minimum(LAND_RATE * tau, LAND_DEPTH),
+    }
 
     # Random waypoints: legs start at t = 0 (no hold); waypoint i is reached at t = i * segment_time.
     wp = traj.waypoints.astype(dtype)
@@ -183,14 +237,10 @@ def goal_components(traj: Trajectory, t: jax.Array) -> tuple[jax.Array, jax.Arra
     (sin1, cos1), (sin2, cos2) = _sincos(phase), _sincos(2.0 * phase)
     curve = [cv[0, c] * sin1 + cv[1, c] * (cos1 - 1.0) + cv[2, c] * sin2 + cv[3, c] * (cos2 - 1.0) for c in range(3)]
 
-    # One entry per kind, in TRAJECTORY_NAMES order: hover, land, circle_xy, circle_yz, saddle, random, curve.
-    cases = (
-        (zero, zero, sin_a, zero, sin_a, random[0], curve[0]),
-        (zero, zero, one_minus_cos, sin_a, one_minus_cos, random[1], curve[1]),
-        (zero, land_z, zero, -one_minus_cos, saddle_z, random[2], curve[2]),
-    )
+    # One (x, y, z) per kind, in TRAJECTORY_NAMES order: the registry's maneuvers, then random and curve.
+    kinds = [m.goal(terms) for m in MANEUVER_REGISTRY.values()] + [tuple(random), tuple(curve)]
     kind = jnp.clip(traj.kind, 0, len(TRAJECTORY_NAMES) - 1)  # as lax.switch clamps its index
-    return tuple(jax.lax.select_n(kind, *(jnp.asarray(v, dtype) for v in comp)) for comp in cases)
+    return tuple(jax.lax.select_n(kind, *(jnp.asarray(k[c], dtype) for k in kinds)) for c in range(3))
 
 
 def goal_position(traj: Trajectory, t: jax.Array) -> jax.Array:
@@ -202,10 +252,13 @@ def goal_position(traj: Trajectory, t: jax.Array) -> jax.Array:
 
 
 def end_time(traj: Trajectory) -> jax.Array:
-    """Time (s) at which the maneuver ends by itself: land cuts the rotors when
-    its goal reaches 1.5 m down (t = 20 s); every other kind runs on (inf)."""
-    land_end = HOLD_TIME + LAND_DEPTH / LAND_RATE
-    return jnp.where(traj.kind == trajectory_index("land"), land_end, jnp.inf)
+    """Time (s) at which the maneuver ends by itself (`Maneuver.end_time`): land cuts the rotors
+    when its goal reaches 1.5 m down (t = 20 s); every other kind runs on (inf)."""
+    ends = [(trajectory_index(name), m.end_time) for name, m in MANEUVER_REGISTRY.items() if math.isfinite(m.end_time)]
+    out = jnp.where(traj.kind == ends[0][0], ends[0][1], jnp.inf) if ends else jnp.full(jnp.shape(traj.kind), jnp.inf)
+    for index, end in ends[1:]:
+        out = jnp.where(traj.kind == index, end, out)
+    return out
 
 
 def wind_speed(level: jax.Array, t: jax.Array) -> jax.Array:

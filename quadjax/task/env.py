@@ -120,11 +120,12 @@ class EnvConfig:
     crash_penalty_steps: int = 100
     """A crash is charged `worst_step_reward * (1 + crash_penalty_steps)`, a constant (SPEC
     section 4: it must not depend on the steps left). 100 = 1 / (1 - 0.99) meets SPEC's bound
-    worst_step / (1 - gamma) for a discount up to 0.99; the trainer sets ceil(1 / (1 - gamma))."""
+    worst_step / (1 - gamma) for a discount up to 0.99; `TrainConfig.validate` requires at least
+    1 / (1 - sac.gamma) - 1."""
     pwm_clip_gradient: float = 0.0
     """Derivative the PWM clip to [0, 1] passes where it clips (its values are unchanged). 0 is
     the exact derivative. Refinement may leak a little: a rotor held at 0 or 1 then still
-    tells the gradient what more or less of it would do (`TrainConfig.refine_clip_gradient`)."""
+    tells the gradient what more or less of it would do (`TrainConfig.refine.clip_gradient`)."""
 
     def __post_init__(self) -> None:
         for r in self.failed_rotors:

@@ -4,11 +4,11 @@
 device mesh) and returns a `Trainer` with three pure, jitted functions:
 
 - `init(key) -> TrainState`: networks, optimisers, replay buffer, env batch;
-- `chunk(state) -> (state, ChunkMetrics)`: `config.chunk_steps` vectorised env
-  steps, each followed by `updates_per_step` gradient updates, as one XLA
+- `chunk(state) -> (state, ChunkMetrics)`: `config.run.chunk_steps` vectorised env
+  steps, each followed by `sac.updates_per_step` gradient updates, as one XLA
   program (`lax.scan`), with the state donated so buffers are updated in place;
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
-  `config.eval_seconds` long) with the hover check's rmse (`make_evaluator`, which
+  `config.eval.seconds` long) with the hover check's rmse (`make_evaluator`, which
   also evaluates actors that another learner trains, such as a distilled student).
 
 Data parallelism: the state is split into `replicated` (parameters, optimiser
@@ -54,7 +54,7 @@ class Replicated:
 
     actor: Any
     actor_average: Any
-    """Exponential moving average of the actor's parameters (config.actor_average);
+    """Exponential moving average of the actor's parameters (config.sac.actor_average);
     the policy that is evaluated and exported. Equal to `actor` when the average is off."""
     critic: Any
     target_critic: Any
@@ -151,23 +151,23 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     config.validate(num_devices=n_dev)
     mesh = Mesh(np.asarray(devices), (AXIS,))
 
-    randomizer = config.params_randomizer()
-    env = QuadrotorEnv(config.env_config(), make_params(config.param_preset), randomize_params=randomizer)
+    randomizer = config.vehicle.randomizer()
+    env = QuadrotorEnv(config.task, make_params(config.vehicle.preset), randomize_params=randomizer)
     train_env = wrap_for_training(env)
-    actor = sac.Actor(hidden=config.actor_hidden, action_size=env.action_size, init_log_std=config.init_log_std)
-    critic = sac.Critic(hidden=config.critic_hidden)
-    decay_updates = max(config.total_steps - config.learning_starts, 1) * config.updates_per_step
-    actor_opt = _optimizer(config.actor_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
-    critic_opt = _optimizer(config.critic_lr, config.grad_clip, config.lr_end_fraction, decay_updates)
-    alpha_opt = optax.adam(config.alpha_lr)
-    obs_mean, obs_std = observation_normalization(config.obs_error_scale, config.obs_velocity_scale)
+    actor = sac.Actor(hidden=config.sac.actor_hidden, action_size=env.action_size, init_log_std=config.sac.init_log_std)
+    critic = sac.Critic(hidden=config.sac.critic_hidden)
+    decay_updates = max(config.run.total_steps - config.sac.learning_starts, 1) * config.sac.updates_per_step
+    actor_opt = _optimizer(config.sac.actor_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
+    critic_opt = _optimizer(config.sac.critic_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
+    alpha_opt = optax.adam(config.sac.alpha_lr)
+    obs_mean, obs_std = observation_normalization(config.sac.obs_error_scale, config.sac.obs_velocity_scale)
     normalize = lambda o: (o - obs_mean) / obs_std
 
-    n_local = config.num_envs // n_dev
-    batch_local = config.batch_size // n_dev
-    capacity_local = config.buffer_size // n_dev
-    target_entropy = config.resolved_target_entropy
-    gamma, tau, scale = config.gamma, config.tau, config.reward_scale
+    n_local = config.sac.num_envs // n_dev
+    batch_local = config.sac.batch_size // n_dev
+    capacity_local = config.sac.buffer_size // n_dev
+    target_entropy = config.sac.resolved_target_entropy
+    gamma, tau, scale = config.sac.gamma, config.sac.tau, config.sac.reward_scale
 
     # -- init -----------------------------------------------------------------
     def init(key: jax.Array) -> TrainState:
@@ -175,7 +175,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         obs0 = jnp.zeros((1, env.observation_size))
         actor_params = actor.init(k_actor, obs0)
         critic_params = critic.init(k_critic, obs0, jnp.zeros((1, env.action_size)))
-        log_alpha = jnp.log(jnp.asarray(config.init_alpha, jnp.float32))
+        log_alpha = jnp.log(jnp.asarray(config.sac.init_alpha, jnp.float32))
         replicated = Replicated(
             actor=actor_params, actor_average=actor_params, critic=critic_params, target_critic=critic_params,
             log_alpha=log_alpha,
@@ -228,8 +228,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         al_updates, alpha_opt_state = alpha_opt.update(al_grad, rep.alpha_opt, rep.log_alpha)
         log_alpha = optax.apply_updates(rep.log_alpha, al_updates)
 
-        actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.actor_average)
-                         if config.actor_average > 0 else actor_params)
+        actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.sac.actor_average)
+                         if config.sac.actor_average > 0 else actor_params)
         new = rep.replace(
             actor=actor_params, actor_average=actor_average, critic=critic_params,
             target_critic=sac.polyak_update(rep.target_critic, critic_params, tau), log_alpha=log_alpha,
@@ -248,10 +248,10 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         mean, log_std = actor.apply(rep.actor, normalize(obs))
         policy_action = sac.tanh_gaussian(mean, log_std).sample(seed=k_act)
         random_action = jax.random.uniform(k_rand, policy_action.shape, minval=-1.0, maxval=1.0)
-        explore = jax.random.uniform(k_mask, (n_local, 1)) < config.random_action_prob
-        warmup = rep.env_steps < config.learning_starts
+        explore = jax.random.uniform(k_mask, (n_local, 1)) < config.sac.random_action_prob
+        warmup = rep.env_steps < config.sac.learning_starts
         # A warm-started run fills its buffer with its own (already flying) policy's actions.
-        random_warmup = warmup if config.init_from is None else jnp.zeros((), bool)
+        random_warmup = warmup if config.run.init_from is None else jnp.zeros((), bool)
         action = jnp.where(jnp.logical_or(explore, random_warmup), random_action, policy_action)
 
         next_state = train_env.step(loc.env_state, action)
@@ -277,16 +277,16 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             def one(rep, k):
                 batch = sac.buffer_sample(buffer, k, batch_local)
                 return update(rep, batch, k)
-            return jax.lax.scan(one, rep, jax.random.split(k_upd, config.updates_per_step))
+            return jax.lax.scan(one, rep, jax.random.split(k_upd, config.sac.updates_per_step))
 
         def skip(rep):
-            return rep, jnp.zeros((config.updates_per_step, 5), jnp.float32)
+            return rep, jnp.zeros((config.sac.updates_per_step, 5), jnp.float32)
 
         rep, stats = jax.lax.cond(warmup, skip, do_updates, rep)
         ok = jnp.logical_and(jnp.all(jnp.isfinite(stats)), all_finite((rep.actor, rep.critic, rep.log_alpha)))
         first_bad = jnp.where((acc["first_bad"] < 0) & ~ok, rep.updates, acc["first_bad"])
         acc = {**acc, "stats_sum": acc["stats_sum"] + jnp.sum(stats, axis=0),
-               "stat_count": acc["stat_count"] + jnp.where(warmup, 0, config.updates_per_step),
+               "stat_count": acc["stat_count"] + jnp.where(warmup, 0, config.sac.updates_per_step),
                "first_bad": first_bad}
         rep = rep.replace(env_steps=rep.env_steps + 1)
         return (rep, loc, acc), None
@@ -297,14 +297,14 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         acc = {"return_sum": zero, "episodes": zero, "crashes": zero, "reward_sum": zero,
                "stats_sum": jnp.zeros(5, jnp.float32), "stat_count": jnp.zeros((), jnp.int32),
                "first_bad": jnp.asarray(-1, jnp.int32)}
-        (rep, loc, acc), _ = jax.lax.scan(env_step, (rep, loc, acc), None, length=config.chunk_steps)
+        (rep, loc, acc), _ = jax.lax.scan(env_step, (rep, loc, acc), None, length=config.run.chunk_steps)
         sums = jax.lax.psum(jnp.stack([acc["return_sum"], acc["episodes"], acc["crashes"], acc["reward_sum"]]),
                             AXIS)
         stats = acc["stats_sum"] / jnp.maximum(acc["stat_count"], 1)
         nan = jnp.asarray(jnp.nan, jnp.float32)
         metrics = ChunkMetrics(
             q_loss=stats[0], actor_loss=stats[1], alpha=stats[2], entropy=stats[3], q_mean=stats[4],
-            step_reward=sums[3] / (config.chunk_steps * config.num_envs),
+            step_reward=sums[3] / (config.run.chunk_steps * config.sac.num_envs),
             episode_return=jnp.where(sums[1] > 0, sums[0] / jnp.maximum(sums[1], 1.0), nan),
             episodes=sums[1], crashes=sums[2], first_bad_update=jax.lax.pmax(acc["first_bad"], AXIS),
         )
@@ -330,22 +330,22 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
 
 def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
                    obs_std: jax.Array) -> Callable[[Any, jax.Array], dict]:
-    """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval_envs`
+    """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
-    episode each, `config.eval_seconds` long, from the SPEC section 5 seeds with `env`'s
-    rotors, wind and vehicles (its `randomize_params`) and `config.eval_trajectory`'s goal;
+    episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
+    rotors, wind and vehicles (its `randomize_params`) and `config.eval.trajectory`'s goal;
     returns the mean return, the crashes and the mean and worst rmse over t >= 5 s (inf
     for a crashed flight)."""
-    eval_steps = int(round(config.eval_seconds / float(env.params.dt)))
+    eval_steps = int(round(config.eval.seconds / float(env.params.dt)))
     # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
     spec = SPEC_START
-    eval_config = dataclasses.replace(config.env_config(eval_steps), trajectories=(config.eval_trajectory,),
+    eval_config = dataclasses.replace(config.task, episode_length=eval_steps, trajectories=(config.eval.trajectory,),
                                       tilt_deg=(spec.tilt_min_deg, spec.tilt_max_deg), body_rate_max=spec.body_rate_max,
                                       velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise)
     eval_env = QuadrotorEnv(eval_config, env.params, randomize_params=env.randomize_params)
 
     def evaluate(actor_params, key: jax.Array) -> dict:
-        states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval_envs))
+        states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval.envs))
 
         def body(carry, _):
             state, active, ret, err_sq, count = carry
@@ -358,8 +358,8 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
             count = count + in_window
             return (new, active * (1.0 - new.done), ret, err_sq, count), new.info["crashed"] * active
 
-        init_carry = (states, jnp.ones(config.eval_envs), jnp.zeros(config.eval_envs),
-                      jnp.zeros(config.eval_envs), jnp.zeros(config.eval_envs))
+        init_carry = (states, jnp.ones(config.eval.envs), jnp.zeros(config.eval.envs),
+                      jnp.zeros(config.eval.envs), jnp.zeros(config.eval.envs))
         (_, _, ret, err_sq, count), crashed = jax.lax.scan(body, init_carry, None,
                                                           length=eval_env.config.episode_length)
         crashed = jnp.max(crashed, axis=0)
@@ -373,7 +373,7 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
 
 def describe_throughput(config: TrainConfig, seconds: float) -> dict[str, float]:
     """env-steps/s and updates/s of one chunk that took `seconds`."""
-    env_steps = config.chunk_steps * config.num_envs
-    updates = config.chunk_steps * config.updates_per_step
+    env_steps = config.run.chunk_steps * config.sac.num_envs
+    updates = config.run.chunk_steps * config.sac.updates_per_step
     return {"env_steps_per_s": env_steps / seconds, "updates_per_s": updates / seconds} if seconds > 0 else {
         "env_steps_per_s": math.nan, "updates_per_s": math.nan}
