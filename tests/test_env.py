@@ -15,7 +15,7 @@ import reference
 from quadjax.sim import trajectories
 from quadjax.sim.params import make_params
 from quadjax.task import wrappers
-from quadjax.task.env import EnvConfig, QuadrotorEnv
+from quadjax.task.env import REWARD_METRICS, EnvConfig, QuadrotorEnv
 
 P = make_params()
 T = 100
@@ -221,6 +221,32 @@ def test_reward_formula(flight, which):
     ok = live & (out.info["crashed"] == 0)
     assert ok.sum() > 10
     np.testing.assert_allclose(out.reward[ok], r[ok], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("which", ["survive", "random", "crash"])
+def test_logged_reward_terms_sum_to_the_step_reward(flight, which):
+    """`state.metrics` holds the reward's terms by name; in float32 they add up to the step's reward
+    exactly, and the crash penalty replaces the other two on the step that crashes."""
+    if which == "crash":
+        _, s0 = _key_with_failed_rotor(2)
+        out = _as_np(rollout(ENV, s0, -jnp.ones((T, 4))))  # all rotors off: free fall, then a crash
+        assert out.info["crashed"].any()
+    else:
+        _, _, out = flight[which]
+    assert set(REWARD_METRICS) <= set(out.metrics)
+    d, s, c = (out.metrics[f"reward_{name}"] for name in ("distance", "smoothness", "crash"))
+    assert d.dtype == s.dtype == c.dtype == np.float32
+    np.testing.assert_array_equal(d + s + c, out.reward)
+    crashed = out.info["crashed"] > 0
+    penalty = np.float32(ENV.config.worst_step_reward * (1 + ENV.config.crash_penalty_steps))
+    np.testing.assert_array_equal(c, np.where(crashed, penalty, np.float32(0)))
+    assert np.all(d[crashed] == 0) and np.all(s[crashed] == 0)
+    e = out.info["goal"].astype(np.float64) - out.pipeline_state.quad.position
+    np.testing.assert_allclose(d[~crashed], -10.0 * np.tanh(0.2 * np.linalg.norm(e, axis=1))[~crashed], rtol=1e-5,
+                               atol=1e-5)
+    assert np.all(s <= 0) and np.all(d <= 0)
+    reset_metrics = reset(ENV, jax.random.PRNGKey(0)).metrics
+    assert all(float(reset_metrics[name]) == 0.0 for name in REWARD_METRICS)
 
 
 def _wind(level, direction, t):

@@ -39,8 +39,10 @@ def cli_args(overrides: dict) -> list[str]:
 
 
 TINY_ARGS = cli_args(TINY)
+REWARD_COLUMNS = ["reward_distance", "reward_smoothness", "reward_crash"]
+"""The reward's terms in metrics.csv: each one's mean per step of the chunk."""
 DETERMINISTIC_COLUMNS = ["chunk", "env_steps", "updates", "episode_return", "crashes", "alpha", "q_loss",
-                         "actor_loss", "eval_return"]
+                         "actor_loss", "eval_return", "step_reward", *REWARD_COLUMNS]
 
 
 def tiny_config(**changes) -> TrainConfig:
@@ -248,6 +250,10 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
     assert [r["chunk"] for r in got] == ["0", "1", "2", "3"]  # nothing lost, nothing duplicated
     for g, w in zip(got, want, strict=True):
         assert {k: g[k] for k in DETERMINISTIC_COLUMNS} == {k: w[k] for k in DETERMINISTIC_COLUMNS}
+    for w in want:  # the logged terms of the reward add up to it
+        total = sum(float(w[k]) for k in REWARD_COLUMNS)
+        assert total == pytest.approx(float(w["step_reward"]), rel=1e-5, abs=1e-6), w
+    assert any(float(w["reward_distance"]) < 0 and float(w["reward_smoothness"]) < 0 for w in want)
     a, b = Policy.load(whole / "policy.npz"), Policy.load(killed / "policy.npz")
     for wa, wb in zip(a.weights, b.weights, strict=True):
         np.testing.assert_array_equal(wa, wb)
@@ -282,7 +288,7 @@ for _ in range(2):
     state, m = tr.chunk(state)
 assert state.local.buffer.data.obs.shape[0] == 2          # one buffer shard per device
 assert len(state.local.env_state.obs.sharding.device_set) == 2
-assert np.isfinite(float(m.q_loss)) and int(m.first_bad_update) == -1
+assert np.isfinite(float(m["q_loss"])) and int(m["first_bad_update"]) == -1
 shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["kernel"].addressable_shards]
 assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
 print("ok", int(state.replicated.updates))

@@ -11,7 +11,9 @@ record). `vehicle_metrics` turns those into the named per-vehicle figures `VEHIC
 `record_metrics` computes the same figures from a full record. `fly` is traceable, not
 jitted: callers jit it together with their reset. Everything that flies a controller for
 evaluation, the suite, figures, videos and `python -m quadjax render` goes through `fly`
-(`quadjax.rollout.evaluation.run_cases` and `run_maneuver`).
+(`quadjax.rollout.evaluation.run_cases` and `run_maneuver`), and so does the trainer's
+evaluation between chunks (`quadjax.agents.sac.trainer.make_evaluator`, also used by
+refinement and distillation).
 
 A `Controller` may keep memory between steps (`init(n)`, `step(memory, obs) -> (action,
 memory)`); `numpy_controller` wraps a stateless NumPy policy (called once per step on the
@@ -178,7 +180,8 @@ class Flight:
     accumulators: dict[str, jax.Array] | None
     """Per-vehicle sums over the metric window, (N,) each (None without a window): `sq` (squared goal
     error), `count` (rows), `max` (largest error), `yaw` (|yaw rate|), `crashed`, and at the last row
-    of the episode `vz` (vertical speed) and `horiz` (horizontal error). `vehicle_metrics` names them."""
+    of the episode `vz` (vertical speed) and `horiz` (horizontal error). `vehicle_metrics` names them.
+    `return` is the sum of the episode's rewards, over every step (not only the window)."""
     state: State
     """The vehicles' state after the flight (frozen at the end of each episode)."""
 
@@ -201,13 +204,17 @@ def _row(state: State, wind: jax.Array, active: jax.Array) -> dict[str, jax.Arra
 
 
 def fly(env: Env, controller: Controller, state: State, steps: int, *, record: Any = None,
-        window: tuple[Any, Any] | None = None) -> Flight:
+        window: tuple[Any, Any] | None = None, window_error: str | None = None, freeze: bool = True) -> Flight:
     """Fly the batch `state` (N vehicles, already reset) for `steps` control steps under `controller`.
 
     `record`: the vehicles whose whole trajectory is kept: an index array (R,), `slice(None)`
     for all, None for none. `window`: (first, last) step index (inclusive; scalars or (N,)
-    arrays) of the metric window; the accumulators are summed only with one. Traceable: call it
-    inside `jax.jit`."""
+    arrays) of the metric window; the accumulators are summed only with one. `window_error`:
+    the `state.metrics` entry to take as the goal error (m) in the window's accumulators (the
+    trainer's evaluation takes the env's own `distance`); None: |p_goal - p| from the state.
+    `freeze=False` lets a vehicle fly on after its episode ended instead of holding its state (its
+    figures still stop at the end; the trainer's evaluation flies so, which keeps its figures' bits).
+    Traceable: call it inside `jax.jit`."""
     num = state.obs.shape[0]
     step = jax.vmap(env.step)
     dt = env.params.dt
@@ -229,7 +236,7 @@ def fly(env: Env, controller: Controller, state: State, steps: int, *, record: A
     if window is not None:
         zeros = jnp.zeros(num, jnp.float32)
         acc = {"sq": zeros, "count": zeros, "max": zeros, "yaw": zeros, "crashed": zeros, "vz": zeros,
-               "horiz": zeros}
+               "horiz": zeros, "return": zeros}
 
     def body(carry, i):
         state, cstate, active, acc = carry
@@ -237,10 +244,11 @@ def fly(env: Env, controller: Controller, state: State, steps: int, *, record: A
         wind = wind_of(state)
         new = step(state, action)
         keep = active > 0.5
-        new = jax.tree.map(lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)), a, b),
-                           new, state)
+        if freeze:
+            new = jax.tree.map(lambda a, b: jnp.where(keep.reshape(keep.shape + (1,) * (a.ndim - 1)), a, b),
+                               new, state)
         if acc is not None:
-            acc = _accumulate(acc, new, keep, i, window)
+            acc = _accumulate(acc, new, active, i, window, window_error)
         row = keep_rows(_row(new, wind, active))
         active = active * (1.0 - new.done)
         return (new, cstate, active, acc), row
@@ -251,11 +259,13 @@ def fly(env: Env, controller: Controller, state: State, steps: int, *, record: A
     return Flight(record=full, accumulators=acc, state=final)
 
 
-def _accumulate(acc: dict, new: State, keep: jax.Array, i: jax.Array, window: tuple[Any, Any]) -> dict:
+def _accumulate(acc: dict, new: State, active: jax.Array, i: jax.Array, window: tuple[Any, Any],
+                error: str | None) -> dict:
     first, last = window
+    keep = active > 0.5
     quad = new.pipeline_state.quad
     e = new.info["goal"] - quad.position
-    err = jnp.linalg.norm(jnp.nan_to_num(e), axis=-1)
+    err = jnp.linalg.norm(jnp.nan_to_num(e), axis=-1) if error is None else jnp.nan_to_num(new.metrics[error])
     win = keep & (i >= first) & (i <= last)
     crashed = jnp.maximum(acc["crashed"], jnp.where(keep, new.info["crashed"], 0.0))
     return {
@@ -266,6 +276,7 @@ def _accumulate(acc: dict, new: State, keep: jax.Array, i: jax.Array, window: tu
         "crashed": crashed,
         "vz": jnp.where(keep, quad.velocity[:, 2], acc["vz"]),
         "horiz": jnp.where(keep, jnp.linalg.norm(jnp.nan_to_num(e[:, :2]), axis=-1), acc["horiz"]),
+        "return": acc["return"] + new.reward * active,
     }
 
 

@@ -4,7 +4,9 @@ policy through the simulator into one. The command is `python -m quadjax.train`
 (`quadjax.cli.train`).
 
 Each run writes to its own directory: `config.json` (the resolved config),
-`metrics.csv` (one row per chunk), TensorBoard events in `tb/`, PNG plots of
+`metrics.csv` (one row per chunk: the chunk's counts and times, the trainer's chunk metrics
+by name, the reward's terms `reward_*` among them, and every evaluation's figures; a column
+appears when a metric does), TensorBoard events in `tb/` (the same names), PNG plots of
 the training curves, `checkpoint.msgpack` (atomic, the whole training state)
 `policy.npz` (the exported policy, SPEC section 6, at the last checkpoint) and
 `best_policy.npz` (the policy of the best evaluation so far: fewest crashes,
@@ -37,13 +39,7 @@ from quadjax.policy.export import export_policy
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.runs.plots import plot_training_curves
 
-__all__ = ["train", "refine_run", "TrainingDiverged", "METRIC_FIELDS", "REFINE_FIELDS"]
-
-METRIC_FIELDS = [
-    "chunk", "env_steps", "transitions", "updates", "wall_time_s", "episode_return", "episodes", "crashes",
-    "step_reward", "alpha", "q_loss", "actor_loss", "entropy", "q_mean", "env_steps_per_s", "updates_per_s",
-    "eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst",
-]
+__all__ = ["train", "refine_run", "TrainingDiverged"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -59,33 +55,54 @@ def _run_dir(config: TrainConfig) -> Path:
     return path
 
 
-def _read_rows(path: Path, before_chunk: int) -> list[dict]:
+def _read_log(path: Path, before_chunk: int | None = None) -> tuple[list[str], list[dict]]:
+    """A CSV log's columns and rows (those of chunks before `before_chunk`, if given)."""
     if not path.exists():
-        return []
+        return [], []
     with path.open() as f:
-        return [row for row in csv.DictReader(f) if int(row["chunk"]) < before_chunk]
+        reader = csv.DictReader(f)
+        rows = [row for row in reader if before_chunk is None or int(row["chunk"]) < before_chunk]
+        return list(reader.fieldnames or []), rows
 
 
-def _write_rows(path: Path, rows: list[dict], fields: list[str] = METRIC_FIELDS) -> None:
-    """Rewrite a CSV log whole, atomically (temp file, then rename)."""
+def _read_rows(path: Path, before_chunk: int) -> list[dict]:
+    return _read_log(path, before_chunk)[1]
+
+
+def _columns(rows: list[dict], fields: list[str] | None = None) -> list[str]:
+    """`fields`, then every other key of `rows` in the order they first appear."""
+    out = list(fields or [])
+    for row in rows:
+        out += [k for k in row if k not in out]
+    return out
+
+
+def _write_rows(path: Path, rows: list[dict], fields: list[str] | None = None) -> None:
+    """Rewrite a CSV log whole, atomically (temp file, then rename); its columns are `fields`
+    and then every other key of `rows` (a row without one leaves it empty)."""
+    fields = _columns(rows, fields)
     tmp = path.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
+        if fields:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(rows)
     tmp.replace(path)
 
 
 def _append_row(path: Path, row: dict) -> None:
-    new = not path.exists()
+    """Append `row` to a CSV log; a metric the log has no column for yet adds one (the log is rewritten)."""
+    fields, rows = _read_log(path) if path.exists() else ([], [])
+    if not fields or any(k not in fields for k in row):
+        _write_rows(path, [*rows, row], fields)
+        return
     with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
+        csv.DictWriter(f, fieldnames=fields).writerow(row)
 
 
-EVAL_FIELDS = ("eval_return", "eval_crashes", "eval_rmse_mean", "eval_rmse_worst")
+def _evaluation(row: dict) -> dict:
+    """The evaluation's figures of a log row (the evaluator names them `eval_*`)."""
+    return {k: v for k, v in row.items() if k.startswith("eval_")}
 
 
 def _rank(row: dict) -> tuple[float, float, float]:
@@ -141,7 +158,8 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     if resume and ckpt_path.exists():
         restored, start_chunk = load_checkpoint(ckpt_path, state)
         state = jax.device_put(restored, jax.tree.map(lambda x: x.sharding, state))
-        _write_rows(csv_path, _read_rows(csv_path, start_chunk))  # drop rows the checkpoint does not cover
+        fields, kept = _read_log(csv_path, start_chunk)
+        _write_rows(csv_path, kept, fields)  # drop rows the checkpoint does not cover
     elif resume:
         _write_rows(csv_path, [])
     else:
@@ -173,12 +191,13 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
         for chunk in range(start_chunk, end_chunk):
             t0 = time.perf_counter()
             state, metrics = trainer.chunk(state)
-            metrics = jax.device_get(metrics)
+            metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
             seconds = time.perf_counter() - t0
             rep = state.replicated
-            if int(metrics.first_bad_update) >= 0:
+            first_bad = metrics.pop("first_bad_update")
+            if first_bad >= 0:
                 raise TrainingDiverged(
-                    f"non-finite loss or parameter at gradient update {int(metrics.first_bad_update)} "
+                    f"non-finite loss or parameter at gradient update {first_bad} "
                     f"(chunk {chunk}, env steps {chunk * config.run.chunk_steps}-"
                     f"{(chunk + 1) * config.run.chunk_steps}); "
                     f"training stopped, the last good checkpoint is kept at {ckpt_path}")
@@ -186,11 +205,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 "chunk": chunk, "env_steps": int(rep.env_steps),
                 "transitions": int(rep.env_steps) * config.sac.num_envs, "updates": int(rep.updates),
                 "wall_time_s": round(elapsed_before + time.perf_counter() - t_start, 3),
-                "episode_return": float(metrics.episode_return), "episodes": int(metrics.episodes),
-                "crashes": int(metrics.crashes), "step_reward": float(metrics.step_reward),
-                "alpha": float(metrics.alpha), "q_loss": float(metrics.q_loss),
-                "actor_loss": float(metrics.actor_loss), "entropy": float(metrics.entropy),
-                "q_mean": float(metrics.q_mean), **describe_throughput(config, seconds),
+                **metrics, **describe_throughput(config, seconds),
             }
             last = chunk == config.num_chunks - 1
             if config.eval.every and ((chunk + 1) % config.eval.every == 0 or last):
@@ -199,7 +214,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 if _is_better(row, best):
                     best = row
                     _export(trainer, state, best_path, {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
-                                                        **{k: row[k] for k in EVAL_FIELDS}})
+                                                        **_evaluation(row)})
                     save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --run.init-from
             _append_row(csv_path, row)
             if tb is not None:
@@ -238,10 +253,6 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     return run_dir
 
 
-REFINE_FIELDS = ["iteration", "wall_time_s", "loss", "squared_error", "transient_squared_error", "pwm_change",
-                 *EVAL_FIELDS]
-
-
 def _best_actor(run_dir: Path, trainer, state) -> Any:
     """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
     saved = serialization.msgpack_restore((run_dir / "best_networks.msgpack").read_bytes())["state"]["replicated"]
@@ -273,7 +284,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     def export(path: Path, row: dict, params: Any) -> None:
         """`params` as a policy file whose metadata is `row`'s iteration and evaluation."""
         _export(trainer, None, path, {**(metadata or {}), "refine_iterations": int(row["iteration"]),
-                                      **{k: row[k] for k in EVAL_FIELDS if k in row}}, actor_params=params)
+                                      **_evaluation(row)}, actor_params=params)
 
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
@@ -305,7 +316,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
                     best, best_params = row, jax.device_get(state.actor)
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)
-            _write_rows(csv_path, rows, REFINE_FIELDS)  # an interrupted refinement keeps its log
+            _write_rows(csv_path, rows, ["iteration", "wall_time_s"])  # an interrupted refinement keeps its log
             if bar is not None:
                 bar.update(config.refine.chunk)
                 bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",

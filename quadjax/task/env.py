@@ -41,13 +41,17 @@ it from a `dynamics.QuadState`; `observation_normalization` gives the fixed scal
 the trainer's networks use (stored in every exported policy).
 
 Reward (`reward`): -c1 tanh(c2 |e|) - sum_i |u_i,t - u_i,t-1| / c3 with c1 = 10,
-c2 = 0.2 /m, c3 = 10 (PWM units) by default (`EnvConfig.reward_*`).
+c2 = 0.2 /m, c3 = 10 (PWM units) by default (`EnvConfig.reward_*`); `reward_terms` gives its
+terms by name. Each step logs them in `state.metrics` as `reward_distance`, `reward_smoothness`
+and `reward_crash` (the crash penalty, charged instead of the other two on the step that
+crashes), whose sum is `state.reward` exactly (float32, the default dtype).
 
 `state.info` (one entry per environment of a batch): `failed_rotor` (1..4, 0 for
 none), `alive` (mask (4,)), `trajectory` (`trajectories.Trajectory`), `goal` (m,
 the current p_goal), `wind_level` (V, m/s) and `wind_direction` (unit (3,)),
 `params` (the episode's `QuadParams`), `truncation`, `crashed` (0/1 floats) and
-`rng`. `state.metrics["distance"]` is |e| (m). `state.pipeline_state` is an
+`rng`. `state.metrics["distance"]` is |e| (m), `state.metrics["reward_<term>"]` the reward's
+terms (`REWARD_METRICS`). `state.pipeline_state` is an
 `EnvState` (the rigid body and motors, the PWMs, the step counter).
 """
 
@@ -68,10 +72,17 @@ from quadjax.sim.randomization import StartDistribution
 from quadjax.task._brax import Env, State
 
 __all__ = ["EnvConfig", "EnvState", "QuadrotorEnv", "OBSERVATION_SIZE", "ACTION_SIZE", "observation", "reward",
-           "observation_normalization"]
+           "reward_terms", "REWARD_METRICS", "observation_normalization"]
 
 OBSERVATION_SIZE = 22
 ACTION_SIZE = 4
+
+REWARD_METRICS = {
+    "reward_distance": "-c1 tanh(c2 |e|): the goal error's term (0 on the step that crashes)",
+    "reward_smoothness": "-sum_i |u_i,t - u_i,t-1| / c3: the PWM changes' term (0 on the step that crashes)",
+    "reward_crash": "the constant crash penalty on the step that crashes, 0 otherwise",
+}
+"""The reward's terms as each step logs them in `state.metrics`, by name; they sum to `state.reward`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,13 +202,20 @@ def observation(state: dynamics.QuadState, goal: jax.Array, pwm: jax.Array) -> j
     return _observation(tuple(goal[i] - x[i] for i in range(3)), x, pwm)
 
 
-def reward(config: EnvConfig, error: jax.Array, pwm: jax.Array, prev_pwm: jax.Array) -> jax.Array:
-    """SPEC section 4 reward: -c1 tanh(c2 |e|) - sum |u_t - u_{t-1}| / c3."""
+def reward_terms(config: EnvConfig, error: jax.Array, pwm: jax.Array, prev_pwm: jax.Array) -> dict[str, jax.Array]:
+    """The terms of the SPEC section 4 reward by name: `distance` -c1 tanh(c2 |e|) and
+    `smoothness` -sum |u_t - u_{t-1}| / c3; `reward` is their sum."""
     du = jnp.abs(pwm - prev_pwm)
-    return (
-        -config.reward_distance_weight * jnp.tanh(config.reward_distance_scale * _norm3(error))
-        - (du[0] + du[1] + du[2] + du[3]) / config.reward_smoothness_divisor
-    )
+    return {
+        "distance": -config.reward_distance_weight * jnp.tanh(config.reward_distance_scale * _norm3(error)),
+        "smoothness": -((du[0] + du[1] + du[2] + du[3]) / config.reward_smoothness_divisor),
+    }
+
+
+def reward(config: EnvConfig, error: jax.Array, pwm: jax.Array, prev_pwm: jax.Array) -> jax.Array:
+    """SPEC section 4 reward: -c1 tanh(c2 |e|) - sum |u_t - u_{t-1}| / c3 (`reward_terms` summed)."""
+    terms = reward_terms(config, error, pwm, prev_pwm)
+    return terms["distance"] + terms["smoothness"]
 
 
 def _clip_pwm(pwm: jax.Array, gradient_outside: float) -> jax.Array:
@@ -361,7 +379,8 @@ class QuadrotorEnv(Env):
             "crashed": zero,
             "rng": keys[7],
         }
-        metrics = {"distance": jnp.linalg.norm(goal - quad.position).astype(jnp.float32)}
+        metrics = {"distance": jnp.linalg.norm(goal - quad.position).astype(jnp.float32),
+                   **{name: zero for name in REWARD_METRICS}}
         env_state = EnvState(quad=quad, pwm=pwm, step=jnp.zeros((), jnp.int32))
         return State(pipeline_state=env_state, obs=observation(quad, goal, pwm), reward=zero, done=zero,
                      metrics=metrics, info=info)
@@ -397,7 +416,8 @@ class QuadrotorEnv(Env):
         crashed = jnp.logical_or(~finite, distance > cfg.crash_distance)
         obs = _observation(error, x, pwm)
         obs = jnp.where(finite, obs, jnp.zeros_like(obs))
-        r = reward(cfg, error, pwm, current.pwm).astype(jnp.float32)
+        terms = reward_terms(cfg, error, pwm, current.pwm)
+        r = (terms["distance"] + terms["smoothness"]).astype(jnp.float32)
 
         # Time limit: the episode length or the end of the maneuver (land).
         time_up = t_next >= trajectories.end_time(info["trajectory"]) - 0.5 * params.dt
@@ -405,8 +425,12 @@ class QuadrotorEnv(Env):
             time_up = jnp.logical_or(time_up, step >= cfg.episode_length)
         # Markov: the same at every step, whatever the steps left (SPEC section 4).
         crash_reward = jnp.float32(cfg.worst_step_reward * (1.0 + cfg.crash_penalty_steps))
+        charged = jnp.logical_or(crashed, ~(jnp.abs(r) < jnp.inf))  # the steps that pay the crash penalty
         r = jnp.where(crashed, crash_reward, r)
         r = jnp.where(jnp.abs(r) < jnp.inf, r, crash_reward)
+        zero = jnp.zeros((), jnp.float32)
+        logged = {f"reward_{name}": jnp.where(charged, zero, term.astype(jnp.float32)) for name, term in terms.items()}
+        logged["reward_crash"] = jnp.where(charged, crash_reward, zero)
         done = jnp.logical_or(crashed, time_up)
         truncation = jnp.logical_and(time_up, ~crashed)
 
@@ -416,7 +440,7 @@ class QuadrotorEnv(Env):
             "truncation": truncation.astype(jnp.float32),
             "crashed": crashed.astype(jnp.float32),
         }
-        metrics = {**state.metrics, "distance": distance.astype(jnp.float32)}
+        metrics = {**state.metrics, "distance": distance.astype(jnp.float32), **logged}
         return state.replace(pipeline_state=EnvState(quad=quad, pwm=pwm, step=step), obs=obs, reward=r,
                              done=done.astype(jnp.float32), metrics=metrics, info=new_info)
 

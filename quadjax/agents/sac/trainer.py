@@ -4,12 +4,14 @@
 device mesh) and returns a `Trainer` with three pure, jitted functions:
 
 - `init(key) -> TrainState`: networks, optimisers, replay buffer, env batch;
-- `chunk(state) -> (state, ChunkMetrics)`: `config.run.chunk_steps` vectorised env
+- `chunk(state) -> (state, metrics)`: `config.run.chunk_steps` vectorised env
   steps, each followed by `sac.updates_per_step` gradient updates, as one XLA
   program (`lax.scan`), with the state donated so buffers are updated in place;
+  `metrics` is a dict of named scalars (`chunk_metrics`), logged as they are;
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
-  `config.eval.seconds` long) with the hover check's rmse (`make_evaluator`, which
-  also evaluates actors that another learner trains, such as a distilled student).
+  `config.eval.seconds` long, flown by `quadjax.rollout.engine.fly`) with the hover
+  check's rmse (`make_evaluator`, which also evaluates actors that another learner
+  trains, such as a distilled student).
 
 Data parallelism: the state is split into `replicated` (parameters, optimiser
 states: identical on every device) and `local` (env batch, replay buffer, keys:
@@ -37,12 +39,14 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from quadjax.agents.config import TrainConfig
 from quadjax.agents.sac import losses as sac
 from quadjax.policy.networks import deterministic_action
+from quadjax.rollout.engine import fly, jax_controller
 from quadjax.sim.params import make_params
 from quadjax.sim.randomization import SPEC_START
-from quadjax.task.env import QuadrotorEnv, observation_normalization
+from quadjax.sim.trajectories import HOLD_TIME
+from quadjax.task.env import REWARD_METRICS, QuadrotorEnv, observation_normalization
 from quadjax.task.wrappers import wrap_for_training
 
-__all__ = ["Trainer", "TrainState", "ChunkMetrics", "make_trainer", "make_evaluator", "deterministic_action",
+__all__ = ["Trainer", "TrainState", "LOSS_METRICS", "make_trainer", "make_evaluator", "deterministic_action",
            "all_finite", "describe_throughput"]
 
 AXIS = "devices"
@@ -85,22 +89,15 @@ class TrainState:
     local: Local
 
 
-@struct.dataclass
-class ChunkMetrics:
-    """Means over one chunk (averaged over devices)."""
-
-    q_loss: jax.Array
-    actor_loss: jax.Array
-    alpha: jax.Array
-    entropy: jax.Array
-    q_mean: jax.Array
-    step_reward: jax.Array
-    episode_return: jax.Array
-    """Mean return of the episodes that ended in the chunk (NaN if none ended)."""
-    episodes: jax.Array
-    crashes: jax.Array
-    first_bad_update: jax.Array
-    """Update count at the first non-finite loss or parameter in the chunk, -1 if none."""
+LOSS_METRICS = {
+    "q_loss": "critic loss (twin critics' half squared TD errors, summed)",
+    "actor_loss": "policy loss (alpha log pi - min Q)",
+    "alpha": "entropy temperature",
+    "entropy": "-mean log pi of the sampled actions",
+    "q_mean": "mean Q of the batch",
+}
+"""What each gradient update reports, by name; a chunk logs their means over its updates (0
+during the warm-up). A new term is logged by adding it here and to the update's `stats`."""
 
 
 @dataclasses.dataclass
@@ -113,7 +110,13 @@ class Trainer:
     critic: sac.Critic
     mesh: Mesh
     init: Callable[[jax.Array], TrainState]
-    chunk: Callable[[TrainState], tuple[TrainState, ChunkMetrics]]
+    chunk: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
+    """One chunk and its metrics: `LOSS_METRICS`' means over its updates; the chunk's mean
+    reward per step and env (`step_reward`) and of each of its terms (the env's `REWARD_METRICS`:
+    `reward_distance`, ...); `episode_return` (mean return of the episodes that ended in it,
+    NaN if none), `episodes` and `crashes` (counts, int32); and `first_bad_update`, the update
+    count at the first non-finite loss or parameter in the chunk, -1 if none (a signal, not a
+    figure). Averaged or summed over devices."""
     evaluate: Callable[[Any, jax.Array], dict]
     obs_mean: jax.Array
     obs_std: jax.Array
@@ -236,8 +239,11 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             actor_opt=actor_opt_state, critic_opt=critic_opt_state, alpha_opt=alpha_opt_state,
             updates=rep.updates + 1,
         )
-        stats = jnp.stack([q_loss, pi_loss, alpha, -jnp.mean(logp), jnp.mean(q)])
-        return new, jax.lax.pmean(stats, AXIS)
+        stats = {"q_loss": q_loss, "actor_loss": pi_loss, "alpha": alpha, "entropy": -jnp.mean(logp),
+                 "q_mean": jnp.mean(q)}
+        # Carried through the chunk as one vector in LOSS_METRICS' order (named again at its end): summed
+        # that way the figures keep their bits (a dict of scalars compiles to other roundings).
+        return new, jax.lax.pmean(jnp.stack([stats[name] for name in LOSS_METRICS]), AXIS)
 
     # -- one vectorised env step followed by K updates -------------------------
     def env_step(carry, _):
@@ -264,13 +270,15 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         # Episode bookkeeping (returns are unscaled rewards).
         ret = loc.episode_return + next_state.reward
         done = next_state.done
-        acc = {
-            "return_sum": acc["return_sum"] + jnp.sum(ret * done),
-            "episodes": acc["episodes"] + jnp.sum(done),
-            "crashes": acc["crashes"] + jnp.sum(next_state.info["crashed"]),
-            "reward_sum": acc["reward_sum"] + jnp.sum(next_state.reward),
-            **{k: v for k, v in acc.items() if k not in ("return_sum", "episodes", "crashes", "reward_sum")},
+        sums = acc["sums"]
+        sums = {
+            "return_sum": sums["return_sum"] + jnp.sum(ret * done),
+            "episodes": sums["episodes"] + jnp.sum(done),
+            "crashes": sums["crashes"] + jnp.sum(next_state.info["crashed"]),
+            "step_reward": sums["step_reward"] + jnp.sum(next_state.reward),
+            **{name: sums[name] + jnp.sum(next_state.metrics[name]) for name in REWARD_METRICS},
         }
+        acc = {**acc, "sums": sums}
         loc = loc.replace(env_state=next_state, buffer=buffer, episode_return=ret * (1.0 - done), key=key)
 
         def do_updates(rep):
@@ -280,7 +288,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             return jax.lax.scan(one, rep, jax.random.split(k_upd, config.sac.updates_per_step))
 
         def skip(rep):
-            return rep, jnp.zeros((config.sac.updates_per_step, 5), jnp.float32)
+            return rep, jnp.zeros((config.sac.updates_per_step, len(LOSS_METRICS)), jnp.float32)
 
         rep, stats = jax.lax.cond(warmup, skip, do_updates, rep)
         ok = jnp.logical_and(jnp.all(jnp.isfinite(stats)), all_finite((rep.actor, rep.critic, rep.log_alpha)))
@@ -294,20 +302,22 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     def local_chunk(rep: Replicated, loc: Local):
         loc = jax.tree.map(lambda x: x[0], loc)  # drop the device axis of this shard
         zero = jnp.zeros((), jnp.float32)
-        acc = {"return_sum": zero, "episodes": zero, "crashes": zero, "reward_sum": zero,
-               "stats_sum": jnp.zeros(5, jnp.float32), "stat_count": jnp.zeros((), jnp.int32),
+        acc = {"sums": {name: zero for name in ("return_sum", "episodes", "crashes", "step_reward", *REWARD_METRICS)},
+               "stats_sum": jnp.zeros(len(LOSS_METRICS), jnp.float32), "stat_count": jnp.zeros((), jnp.int32),
                "first_bad": jnp.asarray(-1, jnp.int32)}
         (rep, loc, acc), _ = jax.lax.scan(env_step, (rep, loc, acc), None, length=config.run.chunk_steps)
-        sums = jax.lax.psum(jnp.stack([acc["return_sum"], acc["episodes"], acc["crashes"], acc["reward_sum"]]),
-                            AXIS)
-        stats = acc["stats_sum"] / jnp.maximum(acc["stat_count"], 1)
+        sums = jax.lax.psum(acc["sums"], AXIS)
         nan = jnp.asarray(jnp.nan, jnp.float32)
-        metrics = ChunkMetrics(
-            q_loss=stats[0], actor_loss=stats[1], alpha=stats[2], entropy=stats[3], q_mean=stats[4],
-            step_reward=sums[3] / (config.run.chunk_steps * config.sac.num_envs),
-            episode_return=jnp.where(sums[1] > 0, sums[0] / jnp.maximum(sums[1], 1.0), nan),
-            episodes=sums[1], crashes=sums[2], first_bad_update=jax.lax.pmax(acc["first_bad"], AXIS),
-        )
+        steps = config.run.chunk_steps * config.sac.num_envs
+        stats = acc["stats_sum"] / jnp.maximum(acc["stat_count"], 1)
+        metrics = {
+            "episode_return": jnp.where(sums["episodes"] > 0, sums["return_sum"] / jnp.maximum(sums["episodes"], 1.0),
+                                        nan),
+            "episodes": sums["episodes"].astype(jnp.int32), "crashes": sums["crashes"].astype(jnp.int32),
+            "step_reward": sums["step_reward"] / steps, **{name: sums[name] / steps for name in REWARD_METRICS},
+            **{name: stats[i] for i, name in enumerate(LOSS_METRICS)},
+            "first_bad_update": jax.lax.pmax(acc["first_bad"], AXIS),
+        }
         return rep, jax.tree.map(lambda x: x[None], loc), metrics
 
     rep_spec = PartitionSpec()
@@ -315,7 +325,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec),
                                   out_specs=(rep_spec, loc_spec, rep_spec), check_vma=False)
 
-    def chunk(state: TrainState) -> tuple[TrainState, ChunkMetrics]:
+    def chunk(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         rep, loc, metrics = sharded_chunk(state.replicated, state.local)
         return TrainState(replicated=rep, local=loc), metrics
 
@@ -333,9 +343,10 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
     """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
     episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
-    rotors, wind and vehicles (its `randomize_params`) and `config.eval.trajectory`'s goal;
-    returns the mean return, the crashes and the mean and worst rmse over t >= 5 s (inf
-    for a crashed flight)."""
+    rotors, wind and vehicles (its `randomize_params`) and `config.eval.trajectory`'s goal,
+    flown by `quadjax.rollout.engine.fly`; returns, by name, the mean return (`eval_return`),
+    the crashes (`eval_crashes`) and the mean and worst rmse over t >= 5 s (`eval_rmse_mean`,
+    `eval_rmse_worst`; inf for a crashed flight)."""
     eval_steps = int(round(config.eval.seconds / float(env.params.dt)))
     # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
     spec = SPEC_START
@@ -343,32 +354,28 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
                                       tilt_deg=(spec.tilt_min_deg, spec.tilt_max_deg), body_rate_max=spec.body_rate_max,
                                       velocity_max=spec.velocity_max, pwm_noise=spec.pwm_noise)
     eval_env = QuadrotorEnv(eval_config, env.params, randomize_params=env.randomize_params)
+    window = (_first_step_at(HOLD_TIME, float(env.params.dt)), eval_steps)
 
     def evaluate(actor_params, key: jax.Array) -> dict:
         states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval.envs))
-
-        def body(carry, _):
-            state, active, ret, err_sq, count = carry
-            action = deterministic_action(actor, actor_params, state.obs, obs_mean, obs_std)
-            new = jax.vmap(eval_env.step)(state, action)
-            t = new.pipeline_state.step.astype(jnp.float32) * env.params.dt
-            in_window = (t >= 5.0) & (active > 0)
-            ret = ret + new.reward * active
-            err_sq = err_sq + jnp.where(in_window, new.metrics["distance"] ** 2, 0.0)
-            count = count + in_window
-            return (new, active * (1.0 - new.done), ret, err_sq, count), new.info["crashed"] * active
-
-        init_carry = (states, jnp.ones(config.eval.envs), jnp.zeros(config.eval.envs),
-                      jnp.zeros(config.eval.envs), jnp.zeros(config.eval.envs))
-        (_, _, ret, err_sq, count), crashed = jax.lax.scan(body, init_carry, None,
-                                                          length=eval_env.config.episode_length)
-        crashed = jnp.max(crashed, axis=0)
-        rmse = jnp.sqrt(err_sq / jnp.maximum(count, 1))
-        rmse = jnp.where(crashed > 0, jnp.inf, rmse)
-        return {"eval_return": jnp.mean(ret), "eval_crashes": jnp.sum(crashed),
+        controller = jax_controller(lambda obs, _: deterministic_action(actor, actor_params, obs, obs_mean, obs_std))
+        acc = fly(eval_env, controller, states, eval_steps, window=window, window_error="distance",
+                  freeze=False).accumulators
+        rmse = jnp.sqrt(acc["sq"] / jnp.maximum(acc["count"], 1))
+        rmse = jnp.where(acc["crashed"] > 0, jnp.inf, rmse)
+        return {"eval_return": jnp.mean(acc["return"]), "eval_crashes": jnp.sum(acc["crashed"]),
                 "eval_rmse_mean": jnp.mean(rmse), "eval_rmse_worst": jnp.max(rmse)}
 
     return jax.jit(evaluate)
+
+
+def _first_step_at(seconds: float, dt: float) -> int:
+    """The first step count whose time, float32 step * dt as the env's clock computes it, is >= `seconds`."""
+    dt32 = np.float32(dt)
+    step = max(int(seconds / dt) - 2, 0)
+    while np.float32(step) * dt32 < np.float32(seconds):
+        step += 1
+    return step
 
 
 def describe_throughput(config: TrainConfig, seconds: float) -> dict[str, float]:
