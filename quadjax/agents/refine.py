@@ -22,11 +22,7 @@ spin-up after the failure from a few starts would keep crashing there. With
 `refine.transient_envs > 0` each step also flies that many fresh failures for
 `refine.transient_horizon` steps and adds the same mean with the plain squared error
 (no Huber cap, so a vehicle drifting off weighs in proportion), times
-`refine.transient_weight`. Measured on a SAC policy whose hover check had 2 crashing
-seeds (both diverging 1.4-4.4 s after the failure): refining the continuing flights
-alone, even with the squared error, left 1 of 128 evaluation seeds crashing; with 64
-fresh failures of 3 s per step every evaluation from step 100 on was crash-free, and
-the hover check passed (0 of 100, worst 0.056 m).
+`refine.transient_weight` (why it is needed, with the measurements: docs/training.md).
 
 The task is the training config's own (rotors, goals, wind, start states, vehicle
 randomisation), with `refine.episode_length`-step episodes.
