@@ -33,7 +33,7 @@ from quadjax.agents.distill import DistillConfig, make_distiller
 from quadjax.agents.refine import policy_action_fn
 from quadjax.agents.sac.trainer import make_evaluator
 from quadjax.baseline import BaselineConfig, BaselineController
-from quadjax.cli.train import describe
+from quadjax.cli._tyro import describe
 from quadjax.policy.export import export_policy
 from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.sim.params import make_params

@@ -32,7 +32,7 @@ from flax import serialization
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
 from quadjax.agents.refine import actor_params_from_policy
 from quadjax.agents.sac.trainer import make_trainer
-from quadjax.cli.train import describe, parse_config
+from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.runs.training import TrainingDiverged, refine_run
 

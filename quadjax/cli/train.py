@@ -30,9 +30,8 @@ import argparse
 import sys
 from pathlib import Path
 
-import tyro
-
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
+from quadjax.cli._tyro import describe, parse_config
 from quadjax.runs.checkpoint import CheckpointError
 from quadjax.runs.training import TrainingDiverged, train
 
@@ -58,13 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def describe(parser: argparse.ArgumentParser, summary: str) -> str:
-    """tyro's description: `summary`, the pre-parsed options' help, and how the fields read."""
-    options = parser.format_help().split("\n\n", 1)[-1].strip()
-    return (f"{summary}\n\n{options}\n\nThe options below set the starting config's fields (their defaults "
-            f"shown are its values): tuples as separate words, booleans as --x / --no-x.")
-
-
 def load_start(args: argparse.Namespace) -> TrainConfig:
     """The starting config of `--preset`, `--config` or `--resume` (ValueError naming the problem)."""
     if args.resume:
@@ -78,14 +70,6 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
             raise ValueError(f"--config: no file {path}")
         return load_preset(str(path)) if path.suffix == ".toml" else TrainConfig.load(path)
     return load_preset(args.preset or DEFAULT_PRESET)
-
-
-def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str) -> TrainConfig:
-    """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated.
-    A flag tyro cannot read ends the command with status 2 (tyro's own message); a value
-    that fails `validate` raises ValueError naming the field."""
-    config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
-    return config.validate()
 
 
 def main(argv: list[str] | None = None) -> int:
