@@ -13,7 +13,7 @@ def test_critic_target_matches_formula_and_stops_at_termination():
     terminal = jnp.array([0.0, 1.0])
     next_q = jnp.array([[3.0, 5.0], [7.0, 1.0]])
     next_logp = jnp.array([0.5, -0.5])
-    y = sac.critic_target(reward, terminal, next_q, next_logp, alpha=0.2, gamma=0.9)
+    y = sac.critic_target(reward, 0.9 * (1.0 - terminal), next_q, next_logp, alpha=0.2)
     expected0 = -1.0 + 0.9 * (3.0 - 0.2 * 0.5)  # min of the twins, soft value
     np.testing.assert_allclose(y, [expected0, -2.0], rtol=1e-6)
 
@@ -85,7 +85,7 @@ def test_twin_critics_are_independent():
 def _block(start, n):
     x = jnp.arange(start, start + n, dtype=jnp.float32)
     return sac.Transition(obs=jnp.tile(x[:, None], (1, 2)), action=jnp.zeros((n, 1)), reward=x,
-                          next_obs=jnp.zeros((n, 2)), terminal=jnp.zeros(n))
+                          next_obs=jnp.zeros((n, 2)), terminal=jnp.zeros(n), discount=jnp.zeros(n))
 
 
 def test_buffer_wraps_around_in_place():
@@ -107,3 +107,69 @@ def test_buffer_rejects_block_that_does_not_divide_capacity():
     buf = sac.buffer_init(capacity=7, obs_size=2, action_size=1)
     with pytest.raises(AssertionError, match="a block of 2 transitions must divide the replay capacity 7"):
         sac.buffer_insert(buf, _block(0, 2))
+
+
+def _direct_n_step(rewards, terminals, dones, gamma, n, t):
+    """The n-step return of step t from the rewards of one env, by its definition."""
+    ret, m = 0.0, 0
+    for k in range(n):
+        ret += gamma**k * rewards[t + k]
+        m = k + 1
+        if dones[t + k]:
+            return ret, (0.0 if terminals[t + k] else gamma**m), t + k
+    return ret, gamma**m, t + n - 1
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_n_step_transition_matches_direct_sum_and_stops_at_episode_end(n):
+    rng = np.random.default_rng(0)
+    length, envs, gamma = 12, 3, 0.9
+    rewards = rng.normal(size=(length, envs)).astype(np.float32)
+    dones = np.zeros((length, envs), np.float32)
+    terminals = np.zeros((length, envs), np.float32)
+    dones[4, 0] = terminals[4, 0] = 1.0  # env 0 crashes at step 4
+    dones[6, 1] = 1.0  # env 1 reaches its time limit at step 6 (bootstraps)
+    next_obs = np.arange(length * envs, dtype=np.float32).reshape(length, envs, 1)
+    for t in range(length - n + 1):
+        window = sac.EnvStep(obs=jnp.asarray(next_obs[t:t + n] - 1), action=jnp.zeros((n, envs, 1)),
+                             reward=jnp.asarray(rewards[t:t + n]), next_obs=jnp.asarray(next_obs[t:t + n]),
+                             terminal=jnp.asarray(terminals[t:t + n]), done=jnp.asarray(dones[t:t + n]))
+        tr = sac.n_step_transition(window, gamma)
+        for e in range(envs):
+            ret, discount, last = _direct_n_step(rewards[:, e], terminals[:, e], dones[:, e], gamma, n, t)
+            np.testing.assert_allclose(float(tr.reward[e]), ret, rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(float(tr.discount[e]), discount, rtol=1e-6)
+            assert float(tr.next_obs[e, 0]) == next_obs[last, e, 0]
+            assert float(tr.obs[e, 0]) == next_obs[t, e, 0] - 1
+
+
+def test_one_step_transition_is_the_plain_sac_target():
+    window = sac.EnvStep(obs=jnp.zeros((1, 2, 1)), action=jnp.zeros((1, 2, 1)), reward=jnp.array([[-1.0, -2.0]]),
+                         next_obs=jnp.ones((1, 2, 1)), terminal=jnp.array([[0.0, 1.0]]), done=jnp.array([[1.0, 1.0]]))
+    tr = sac.n_step_transition(window, 0.99)
+    np.testing.assert_array_equal(tr.reward, [-1.0, -2.0])
+    np.testing.assert_array_equal(tr.discount, np.float32([0.99, 0.0]))
+
+
+def test_buffer_insert_not_valid_is_not_counted_and_is_overwritten():
+    buf = sac.buffer_init(capacity=8, obs_size=2, action_size=1)
+    buf = sac.buffer_insert(buf, _block(100, 2), valid=False)
+    assert int(buf.size) == 0 and int(buf.insert_position) == 0
+    buf = sac.buffer_insert(buf, _block(5, 2))
+    np.testing.assert_array_equal(buf.data.reward[:2], [5, 6])
+    assert int(buf.size) == 2
+
+
+def test_layer_norm_critic_normalises_hidden_features():
+    critic = sac.Critic(hidden=(8, 8), layer_norm=True)
+    params = critic.init(jax.random.PRNGKey(0), jnp.zeros((1, 22)), jnp.zeros((1, 4)))
+    assert "LayerNorm_0" in str(jax.tree_util.tree_structure(params))
+    # The first Dense has zero bias at init, so scaling its input by 100 leaves the LayerNorm'd
+    # features, and Q, unchanged but for LayerNorm's epsilon; without LayerNorm Q would scale.
+    q_small = critic.apply(params, jnp.ones((5, 22)), jnp.ones((5, 4)) * 0.01)
+    q_large = critic.apply(params, jnp.ones((5, 22)) * 100.0, jnp.ones((5, 4)))
+    np.testing.assert_allclose(q_small, q_large, rtol=1e-3, atol=1e-4)
+    plain = sac.Critic(hidden=(8, 8))
+    plain_params = plain.init(jax.random.PRNGKey(0), jnp.zeros((1, 22)), jnp.zeros((1, 4)))
+    q_plain = [plain.apply(plain_params, jnp.ones((5, 22)) * c, jnp.ones((5, 4)) * c / 100) for c in (1.0, 100.0)]
+    assert not np.allclose(q_plain[0], q_plain[1], rtol=1e-2)

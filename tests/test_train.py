@@ -361,3 +361,50 @@ def test_best_policy_rule_fewest_crashes_then_lower_worst_rmse_then_return():
     assert not _is_better(row(2, float("inf")), row(1, float("inf")))
     assert _is_better(row(1, float("inf"), -50.0), row(1, float("inf"), -60.0))  # tie: the higher return
     assert not _is_better(row(0, 0.2), row(0, 0.2))
+
+
+def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(tmp_path):
+    """A policy that already flies (the shipped tracking SAC networks, no updates in this run) passes
+    the first evaluation: SAC stops there, and the refinement keeps the starting policy."""
+    config = tiny_config(**{"run.init_from": "policies/tracking.networks.msgpack", "sac.learning_starts": 1000,
+                            "sac.actor_hidden": (64, 64), "sac.critic_hidden": (64, 64, 64),
+                            "eval.stop_on_pass": True, "eval.pass_rmse": 0.5, "refine.iterations": 50})
+    run = train(config, run_dir=tmp_path / "run", progress=False)
+    logged = rows(run)
+    assert [r["chunk"] for r in logged] == ["0", "1"]  # of 4: the evaluation after chunk 1 passed
+    assert float(logged[-1]["eval_crashes"]) == 0 and float(logged[-1]["eval_rmse_worst"]) <= 0.5
+    with (run / "refine.csv").open() as f:
+        refined = list(csv.DictReader(f))
+    assert [r["iteration"] for r in refined] == ["0"]  # the starting policy passed: no refinement step
+    for a, b in zip(Policy.load(run / "best_policy.npz").weights, Policy.load(run / "refined_policy.npz").weights,
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    # Resumed, the run knows SAC is done and does not train on.
+    train(run_dir=run, resume=True, progress=False)
+    assert [r["chunk"] for r in rows(run)] == ["0", "1"]
+
+
+def test_population_keeps_the_best_member_by_evaluation(tmp_path):
+    import jax
+
+    from quadjax.runs.checkpoint import load_checkpoint as load
+    from quadjax.agents.sac.trainer import make_trainer
+
+    config = tiny_config(**{"run.num_seeds": 2, "run.total_steps": 40})
+    run = train(config, run_dir=tmp_path / "run", progress=False)
+    with (run / "population.csv").open() as f:
+        members = list(csv.DictReader(f))
+    assert [(m["member"], m["seed"]) for m in members] == [("0", "0"), ("1", "1")]
+    key = lambda m: (float(m["eval_crashes"]), float(m["eval_rmse_worst"]), -float(m["eval_return"]))
+    best = min(members, key=key)
+    logged = rows(run)[-1]
+    assert logged["eval_member"] == best["member"] and logged["eval_return"] == best["eval_return"]
+    assert members[0]["eval_return"] != members[1]["eval_return"]  # two different learners
+    # best_policy.npz is that member's exported actor, seeded run.seed + member.
+    trainer = make_trainer(config)
+    state, _ = load(run / "checkpoint.msgpack", trainer.init(trainer.initial_key()))
+    actor = trainer.member(trainer.policy_params(state), int(best["member"]))
+    exported = Policy.load(run / "best_policy.npz")
+    np.testing.assert_array_equal(exported.weights[0], np.asarray(actor["params"]["Dense_0"]["kernel"]))
+    assert exported.metadata["meta_seed"] == int(best["seed"])
+    assert jax.tree_util.tree_leaves(state.replicated.actor)[0].shape[0] == 2  # one learner per member

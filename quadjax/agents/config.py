@@ -90,6 +90,10 @@ class RunConfig:
     """Also write TensorBoard event files."""
     policy_snapshots: bool = True
     """Besides policy.npz (the latest), keep policies/STEPS.npz at every checkpoint."""
+    num_seeds: int = 1
+    """Seeds trained together in one program (a population, vmapped): member i is seeded with
+    seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
+    worst-seed rmse). Nearly free on a GPU; on a CPU each member costs a full run's compute."""
 
     @property
     def num_chunks(self) -> int:
@@ -103,6 +107,9 @@ class RunConfig:
         need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "seed", "must be an integer")
         need(self.init_from is None or isinstance(self.init_from, str), "init_from", "must be a path or None")
         need.ints(("total_steps", "chunk_steps", "checkpoint_every"), 1)
+        need.ints(("num_seeds",), 1)
+        need(self.num_seeds == 1 or self.init_from is None, "init_from",
+             "cannot warm-start a population (run.num_seeds > 1): train one seed from it")
         for f in ("tensorboard", "policy_snapshots"):
             need(isinstance(getattr(self, f), bool), f, "must be true or false")
         return self
@@ -237,6 +244,15 @@ class SACConfig:
     """Goal error (m) that the networks see as 1 (observation normalisation)."""
     obs_velocity_scale: float = 1.0
     """Velocity (m/s) that the networks see as 1 (observation normalisation)."""
+    n_step: int = 1
+    """Steps of reward summed into each replayed transition before bootstrapping (n-step returns,
+    cut where an episode ends; 1: one-step SAC). Longer returns carry the crash penalty back
+    sooner, at the cost of some off-policy bias."""
+    critic_layer_norm: bool = False
+    """LayerNorm after each hidden layer of the critics (`quadjax.policy.networks.Critic`)."""
+    actor_update_every: int = 1
+    """Critic updates per actor and temperature update (2: the actor learns half as often,
+    on a critic that has moved on; TD3's delayed policy update)."""
 
     @property
     def resolved_target_entropy(self) -> float:
@@ -266,6 +282,8 @@ class SACConfig:
         need(0.0 <= self.random_action_prob <= 1.0, "random_action_prob", "must be in [0, 1]")
         need(self.grad_clip is None or self.grad_clip > 0, "grad_clip", "must be > 0 or None")
         need(0.0 <= self.actor_average < 1.0, "actor_average", "must be in [0, 1)")
+        need.ints(("n_step", "actor_update_every"), 1)
+        need(isinstance(self.critic_layer_norm, bool), "critic_layer_norm", "must be true or false")
         return self
 
 
@@ -348,6 +366,12 @@ class EvalConfig:
     paths, for tracking presets); best_policy.npz is chosen by these flights."""
     seconds: float = 40.0
     """Length of each evaluation flight (s); rmse over t >= 5 s, as the hover check."""
+    pass_rmse: float = 0.1
+    """An evaluation passes with no crash and a worst-seed rmse at most this (m): the hover
+    check's rule (`quadjax.rollout.evaluation.hover_check`)."""
+    stop_on_pass: bool = False
+    """Train until it passes: SAC stops at its first passing evaluation (or at run.total_steps),
+    and the refinement after it at its first passing evaluation (or at refine.iterations)."""
 
     def validate(self) -> EvalConfig:
         """Check these fields; returns self."""
@@ -357,6 +381,8 @@ class EvalConfig:
         need(self.trajectory in TRAJECTORY_NAMES, "trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
         need(_is_number(self.seconds) and math.isfinite(self.seconds) and self.seconds > 5.0, "seconds",
              "must be > 5 (s)")
+        need.positive(("pass_rmse",))
+        need(isinstance(self.stop_on_pass, bool), "stop_on_pass", "must be true or false")
         return self
 
 

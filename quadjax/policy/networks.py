@@ -3,7 +3,7 @@
 - `Actor`: hidden ReLU layers, then two heads at the same level for the mean and log
   standard deviation of each action; the Gaussian sample is squashed by tanh
   (`tanh_gaussian`, a distrax `Transformed`).
-- `Critic`: twin Q networks (hidden ReLU layers each), evaluated together.
+- `Critic`: twin Q networks (hidden ReLU layers each, optionally LayerNorm), evaluated together.
 - `deterministic_action`: tanh(mean) on raw observations, the behaviour a policy file exports.
 """
 
@@ -48,12 +48,16 @@ class Critic(nn.Module):
     """Twin Q networks; returns Q values of shape (..., 2)."""
 
     hidden: Sequence[int] = (64, 64, 64)
+    layer_norm: bool = False
+    """LayerNorm after each hidden Dense layer, before the ReLU (as in FastTD3 / FastSAC): it
+    keeps the features' scale fixed while the value targets grow, which steadies the TD fit."""
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         def q_net(x):
             for width in self.hidden:
-                x = nn.relu(nn.Dense(width)(x))
+                x = nn.Dense(width)(x)
+                x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
             return nn.Dense(1)(x)[..., 0]
 
         x = jnp.concatenate([obs, action], axis=-1)

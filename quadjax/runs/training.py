@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 from flax import serialization
 from tqdm.auto import tqdm
 
@@ -39,7 +40,7 @@ from quadjax.policy.export import export_policy
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.runs.plots import plot_training_curves
 
-__all__ = ["train", "refine_run", "TrainingDiverged"]
+__all__ = ["train", "refine_run", "passes", "TrainingDiverged"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -111,6 +112,14 @@ def _rank(row: dict) -> tuple[float, float, float]:
     return (float(row["eval_crashes"]), float(row["eval_rmse_worst"]), -float(row["eval_return"]))
 
 
+def passes(row: dict, config: TrainConfig) -> bool:
+    """Whether an evaluated log row passes: no crash and worst-seed rmse <= eval.pass_rmse."""
+    try:
+        return float(row["eval_crashes"]) == 0 and float(row["eval_rmse_worst"]) <= config.eval.pass_rmse
+    except (KeyError, TypeError, ValueError):  # no evaluation in this row
+        return False
+
+
 def _is_better(row: dict, best: dict | None) -> bool:
     """Whether an evaluated row beats `best` (None: any evaluated row does), by `_rank`."""
     try:
@@ -120,6 +129,48 @@ def _is_better(row: dict, best: dict | None) -> bool:
     if any(math.isnan(x) for x in rank):
         return False
     return best is None or rank < _rank(best)
+
+
+def _chunk_row(metrics: dict) -> tuple[dict, int, int]:
+    """A chunk's metrics as log values, its first non-finite update (-1: none) and the population
+    member it came from; a population's figures are means over members (counts: sums)."""
+    first_bad = np.asarray(metrics.pop("first_bad_update")).reshape(-1)
+    bad_member = int(np.argmax(first_bad >= 0))
+    row = {}
+    for key, value in metrics.items():
+        value = np.asarray(value)
+        row[key] = (value.sum() if np.issubdtype(value.dtype, np.integer) else np.nanmean(value) if
+                    np.any(np.isfinite(value)) else value.reshape(-1)[0]).item()
+    bad = first_bad[bad_member]
+    return row, int(bad), bad_member
+
+
+def _evaluate(trainer, state, key: jax.Array, row: dict, run_dir: Path) -> int:
+    """Evaluate the policy of `state` into `row` (its `eval_*` figures); returns the member whose
+    figures they are. A population evaluates every member on the same starts, keeps the best one's
+    figures with its index (`eval_member`) and the number of passing members (`eval_members_passed`),
+    and writes every member's figures to population.csv."""
+    params = trainer.policy_params(state)
+    if trainer.population == 1:
+        row.update({k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()})
+        return 0
+    figures = jax.device_get(trainer.evaluate_members(params, key))
+    members = [{"chunk": row["chunk"], "member": m, "seed": trainer.config.run.seed + m,
+                **{k: float(v[m]) for k, v in figures.items()}} for m in range(trainer.population)]
+    for member in members:
+        _append_row(run_dir / "population.csv", member)
+    best = min(members, key=_rank)
+    row.update({**_evaluation(best), "eval_member": best["member"],
+                "eval_members_passed": sum(passes(m, trainer.config) for m in members)})
+    return best["member"]
+
+
+def _latest_member(rows: list[dict]) -> int:
+    """The population member of the latest evaluation in `rows` (0 before any, or for a single learner)."""
+    for r in reversed(rows):
+        if r.get("eval_member") not in (None, ""):
+            return int(float(r["eval_member"]))
+    return 0
 
 
 def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -> None:
@@ -153,13 +204,15 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
     best_path = run_dir / "best_policy.npz"
 
-    state = trainer.init(jax.random.PRNGKey(config.run.seed))
+    state = trainer.init(trainer.initial_key())
     start_chunk = 0
     if resume and ckpt_path.exists():
         restored, start_chunk = load_checkpoint(ckpt_path, state)
         state = jax.device_put(restored, jax.tree.map(lambda x: x.sharding, state))
-        fields, kept = _read_log(csv_path, start_chunk)
-        _write_rows(csv_path, kept, fields)  # drop rows the checkpoint does not cover
+        for log in (csv_path, run_dir / "population.csv"):  # drop rows the checkpoint does not cover
+            if log.exists():
+                fields, kept = _read_log(log, start_chunk)
+                _write_rows(log, kept, fields)
     elif resume:
         _write_rows(csv_path, [])
     else:
@@ -182,22 +235,27 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     best = None
     for previous in rows:
         best = previous if _is_better(previous, best) else best
+    # With eval.stop_on_pass SAC ends at its first passing evaluation (a resumed run that got there goes on
+    # to the refinement).
+    sac_done = config.eval.stop_on_pass and any(passes(previous, config) for previous in rows)
+    latest_member = _latest_member(rows)
     t_start = time.perf_counter()
     elapsed_before = float(rows[-1]["wall_time_s"]) if rows else 0.0
     end_chunk = config.num_chunks if stop_after_chunks is None else min(config.num_chunks,
                                                                         start_chunk + stop_after_chunks)
     eval_key = jax.random.PRNGKey(config.run.seed + 1_000_003)
     try:
-        for chunk in range(start_chunk, end_chunk):
+        for chunk in range(start_chunk, start_chunk if sac_done else end_chunk):
             t0 = time.perf_counter()
             state, metrics = trainer.chunk(state)
-            metrics = {k: v.item() for k, v in jax.device_get(metrics).items()}
+            metrics, first_bad, bad_member = _chunk_row(jax.device_get(metrics))
             seconds = time.perf_counter() - t0
-            rep = state.replicated
-            first_bad = metrics.pop("first_bad_update")
+            rep = trainer.member(state.replicated, 0)  # the counters: every member steps together
             if first_bad >= 0:
+                who = f"population member {bad_member} (seed {config.run.seed + bad_member}): " if (
+                    trainer.population > 1) else ""
                 raise TrainingDiverged(
-                    f"non-finite loss or parameter at gradient update {first_bad} "
+                    f"{who}non-finite loss or parameter at gradient update {first_bad} "
                     f"(chunk {chunk}, env steps {chunk * config.run.chunk_steps}-"
                     f"{(chunk + 1) * config.run.chunk_steps}); "
                     f"training stopped, the last good checkpoint is kept at {ckpt_path}")
@@ -208,14 +266,19 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 **metrics, **describe_throughput(config, seconds),
             }
             last = chunk == config.num_chunks - 1
+            evaluated = False
             if config.eval.every and ((chunk + 1) % config.eval.every == 0 or last):
-                ev = jax.device_get(trainer.evaluate(trainer.policy_params(state), jax.random.fold_in(eval_key, chunk)))
-                row.update({k: float(v) for k, v in ev.items()})
+                evaluated = True
+                member = latest_member = _evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), row, run_dir)
                 if _is_better(row, best):
                     best = row
-                    _export(trainer, state, best_path, {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
-                                                        **_evaluation(row)})
-                    save_networks(run_dir / "best_networks.msgpack", state)  # warm start: --run.init-from
+                    _export(trainer, trainer.member(state, member), best_path,
+                            {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
+                             "seed": config.run.seed + member, **_evaluation(row)})
+                    # warm start: --run.init-from
+                    save_networks(run_dir / "best_networks.msgpack", trainer.member(state, member))
+            sac_done = evaluated and config.eval.stop_on_pass and passes(row, config)
+            last = last or sac_done
             _append_row(csv_path, row)
             if tb is not None:
                 for key, value in row.items():
@@ -228,18 +291,23 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             if (chunk + 1) % config.run.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
                 save_checkpoint(ckpt_path, state, chunk + 1)
                 counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
-                _export(trainer, state, policy_path, counts)
+                latest = trainer.member(state, latest_member)  # a population's member of the latest evaluation
+                _export(trainer, latest, policy_path, counts)
                 if config.run.policy_snapshots:
-                    _export(trainer, state, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
+                    _export(trainer, latest, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
                 plot_training_curves(csv_path, run_dir / "training_curves.png")
+            if sac_done:
+                break
         if bar is not None:
             bar.close()
             bar = None
-        if end_chunk == config.num_chunks and config.refine.iterations > 0:
+        if (sac_done or end_chunk == config.num_chunks) and config.refine.iterations > 0:
             best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
-            source = best if best is not None else {"env_steps": int(state.replicated.env_steps),
-                                                    "updates": int(state.replicated.updates)}
-            refine_run(trainer, run_dir, trainer.policy_params(state) if best_actor is None else best_actor,
+            counters = trainer.member(state.replicated, 0)
+            source = best if best is not None else {"env_steps": int(counters.env_steps),
+                                                    "updates": int(counters.updates)}
+            last_actor = trainer.member(trainer.policy_params(state), 0)
+            refine_run(trainer, run_dir, last_actor if best_actor is None else best_actor,
                        progress=progress, metadata={"env_steps": int(source["env_steps"]),
                                                     "updates": int(source["updates"])})
     except KeyboardInterrupt:
@@ -256,7 +324,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
 def _best_actor(run_dir: Path, trainer, state) -> Any:
     """The exported actor of the best evaluation (best_networks.msgpack), shaped like `state`'s."""
     saved = serialization.msgpack_restore((run_dir / "best_networks.msgpack").read_bytes())["state"]["replicated"]
-    template = jax.device_get(trainer.policy_params(state))
+    template = jax.device_get(trainer.member(trainer.policy_params(state), 0))
     field = "actor_average" if "actor_average" in saved else "actor"
     return serialization.from_state_dict(template, saved[field])
 
@@ -291,6 +359,9 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     best_params, rows = actor_params, [best]
     state = refiner.init(actor_params, jax.random.PRNGKey(config.run.seed + 3_000_017))
     n_chunks = math.ceil(iterations / config.refine.chunk)
+    _write_rows(csv_path, rows, ["iteration", "wall_time_s"])
+    if config.eval.stop_on_pass and passes(best, config):
+        n_chunks = 0  # the starting policy passes already
     bar = None
     if progress:
         bar = tqdm(total=n_chunks * config.refine.chunk, unit="it", dynamic_ncols=True,
@@ -317,6 +388,8 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
             row["wall_time_s"] = round(time.perf_counter() - t0, 3)
             rows.append(row)
             _write_rows(csv_path, rows, ["iteration", "wall_time_s"])  # an interrupted refinement keeps its log
+            if config.eval.stop_on_pass and passes(best, config):
+                break
             if bar is not None:
                 bar.update(config.refine.chunk)
                 bar.set_postfix(err=f"{math.sqrt(row['squared_error']):.3f}m",

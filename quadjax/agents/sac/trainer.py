@@ -13,6 +13,11 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
   check's rmse (`make_evaluator`, which also evaluates actors that another learner
   trains, such as a distilled student).
 
+A population (`config.run.num_seeds` = K > 1) is K independent learners in one program: `init`,
+`chunk` and `evaluate_members` are vmapped over a leading member axis of every leaf (member i seeded with
+`run.seed + i`), metrics come back per member (shape (K,)), and `Trainer.member` takes one
+member's state out.
+
 Data parallelism: the state is split into `replicated` (parameters, optimiser
 states: identical on every device) and `local` (env batch, replay buffer, keys:
 one shard per device, leading axis = device). `chunk` runs under `shard_map`
@@ -80,6 +85,9 @@ class Local:
     buffer: sac.ReplayBuffer
     episode_return: jax.Array
     key: jax.Array
+    recent: Any = None
+    """With sac.n_step = n > 1: the last n - 1 env steps (`sac.EnvStep`, oldest first), whose
+    oldest becomes an n-step transition once the next step is taken; None with one-step returns."""
 
 
 @struct.dataclass
@@ -110,6 +118,8 @@ class Trainer:
     critic: sac.Critic
     mesh: Mesh
     init: Callable[[jax.Array], TrainState]
+    """`init(key)`: the initial state; for a population, `key` holds one key per member
+    (`initial_key` gives the run's)."""
     chunk: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
     """One chunk and its metrics: `LOSS_METRICS`' means over its updates; the chunk's mean
     reward per step and env (`step_reward`) and of each of its terms (the env's `REWARD_METRICS`:
@@ -118,13 +128,36 @@ class Trainer:
     count at the first non-finite loss or parameter in the chunk, -1 if none (a signal, not a
     figure). Averaged or summed over devices."""
     evaluate: Callable[[Any, jax.Array], dict]
+    """`evaluate(actor_params, key)`: one learner's evaluation (`make_evaluator`)."""
     obs_mean: jax.Array
     obs_std: jax.Array
+    evaluate_members: Callable[[Any, jax.Array], dict] | None = None
+    """For a population: `evaluate` of every member at once (parameters and figures with a
+    leading member axis); None for a single learner."""
 
     @property
     def num_devices(self) -> int:
         """Devices the batch is sharded over."""
         return self.mesh.devices.size
+
+    @property
+    def population(self) -> int:
+        """Learners trained together (config.run.num_seeds); every state leaf has a leading
+        axis of this size when it is above 1."""
+        return self.config.run.num_seeds
+
+    def initial_key(self) -> jax.Array:
+        """The key `init` takes for this run: PRNGKey(run.seed), or one PRNGKey(run.seed + i) per
+        member of a population (member i starts as the single run of seed + i does)."""
+        seed = self.config.run.seed
+        if self.population == 1:
+            return jax.random.PRNGKey(seed)
+        return jnp.stack([jax.random.PRNGKey(seed + i) for i in range(self.population)])
+
+    def member(self, tree: Any, index: int) -> Any:
+        """Member `index`'s part of a population's state, parameters or metrics (the tree itself
+        for a single learner)."""
+        return tree if self.population == 1 else jax.tree.map(lambda x: x[index], tree)
 
     @staticmethod
     def policy_params(state: TrainState) -> Any:
@@ -158,7 +191,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     env = QuadrotorEnv(config.task, make_params(config.vehicle.preset), randomize_params=randomizer)
     train_env = wrap_for_training(env)
     actor = sac.Actor(hidden=config.sac.actor_hidden, action_size=env.action_size, init_log_std=config.sac.init_log_std)
-    critic = sac.Critic(hidden=config.sac.critic_hidden)
+    critic = sac.Critic(hidden=config.sac.critic_hidden, layer_norm=config.sac.critic_layer_norm)
     decay_updates = max(config.run.total_steps - config.sac.learning_starts, 1) * config.sac.updates_per_step
     actor_opt = _optimizer(config.sac.actor_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
     critic_opt = _optimizer(config.sac.critic_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
@@ -171,6 +204,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     capacity_local = config.sac.buffer_size // n_dev
     target_entropy = config.sac.resolved_target_entropy
     gamma, tau, scale = config.sac.gamma, config.sac.tau, config.sac.reward_scale
+    n_step, actor_every = config.sac.n_step, config.sac.actor_update_every
 
     # -- init -----------------------------------------------------------------
     def init(key: jax.Array) -> TrainState:
@@ -189,9 +223,14 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
 
         def local_init(k_env, k_loop):
             env_state = train_env.reset(jax.random.split(k_env, n_local))
+            recent = None
+            if n_step > 1:
+                z = lambda *shape: jnp.zeros((n_step - 1, n_local, *shape), jnp.float32)
+                recent = sac.EnvStep(obs=z(env.observation_size), action=z(env.action_size), reward=z(),
+                                     next_obs=z(env.observation_size), terminal=z(), done=z())
             return Local(env_state=env_state,
                          buffer=sac.buffer_init(capacity_local, env.observation_size, env.action_size),
-                         episode_return=jnp.zeros(n_local, jnp.float32), key=k_loop)
+                         episode_return=jnp.zeros(n_local, jnp.float32), key=k_loop, recent=recent)
 
         local = jax.vmap(local_init)(jax.random.split(k_env, n_dev), jax.random.split(k_loop, n_dev))
         return TrainState(replicated=replicated, local=local)
@@ -204,7 +243,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         mean_n, log_std_n = actor.apply(rep.actor, normalize(batch.next_obs))
         next_action, next_logp = sac.tanh_gaussian(mean_n, log_std_n).sample_and_log_prob(seed=k_next)
         next_q = critic.apply(rep.target_critic, normalize(batch.next_obs), next_action)
-        target = sac.critic_target(batch.reward, batch.terminal, next_q, next_logp, alpha, gamma)
+        target = sac.critic_target(batch.reward, batch.discount, next_q, next_logp, alpha)
 
         def q_loss_fn(cp):
             q = critic.apply(cp, normalize(batch.obs), batch.action)
@@ -221,15 +260,27 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             q_pi = critic.apply(critic_params, normalize(batch.obs), action)
             return sac.actor_loss(logp, q_pi, alpha), logp
 
-        (pi_loss, logp), pi_grads = jax.value_and_grad(pi_loss_fn, has_aux=True)(rep.actor)
-        pi_grads = jax.lax.pmean(pi_grads, AXIS)
-        a_updates, actor_opt_state = actor_opt.update(pi_grads, rep.actor_opt, rep.actor)
-        actor_params = optax.apply_updates(rep.actor, a_updates)
+        def actor_step(rep):
+            (pi_loss, logp), pi_grads = jax.value_and_grad(pi_loss_fn, has_aux=True)(rep.actor)
+            pi_grads = jax.lax.pmean(pi_grads, AXIS)
+            a_updates, actor_opt_state = actor_opt.update(pi_grads, rep.actor_opt, rep.actor)
+            actor_params = optax.apply_updates(rep.actor, a_updates)
 
-        al_loss, al_grad = jax.value_and_grad(sac.alpha_loss)(rep.log_alpha, logp, target_entropy)
-        al_grad = jax.lax.pmean(al_grad, AXIS)
-        al_updates, alpha_opt_state = alpha_opt.update(al_grad, rep.alpha_opt, rep.log_alpha)
-        log_alpha = optax.apply_updates(rep.log_alpha, al_updates)
+            al_loss, al_grad = jax.value_and_grad(sac.alpha_loss)(rep.log_alpha, logp, target_entropy)
+            al_grad = jax.lax.pmean(al_grad, AXIS)
+            al_updates, alpha_opt_state = alpha_opt.update(al_grad, rep.alpha_opt, rep.log_alpha)
+            log_alpha = optax.apply_updates(rep.log_alpha, al_updates)
+            return actor_params, actor_opt_state, log_alpha, alpha_opt_state, pi_loss, logp
+
+        if actor_every == 1:
+            actor_params, actor_opt_state, log_alpha, alpha_opt_state, pi_loss, logp = actor_step(rep)
+        else:  # delayed: the actor and temperature step on every actor_every-th update only
+            def hold(rep):
+                mean, log_std = actor.apply(rep.actor, normalize(batch.obs))
+                _, logp = sac.tanh_gaussian(mean, log_std).sample_and_log_prob(seed=k_pi)
+                return rep.actor, rep.actor_opt, rep.log_alpha, rep.alpha_opt, jnp.zeros((), jnp.float32), logp
+            actor_params, actor_opt_state, log_alpha, alpha_opt_state, pi_loss, logp = jax.lax.cond(
+                rep.updates % actor_every == 0, actor_step, hold, rep)
 
         actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.sac.actor_average)
                          if config.sac.actor_average > 0 else actor_params)
@@ -261,11 +312,17 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         action = jnp.where(jnp.logical_or(explore, random_warmup), random_action, policy_action)
 
         next_state = train_env.step(loc.env_state, action)
-        transition = sac.Transition(
-            obs=obs, action=action, reward=next_state.reward * scale,
-            next_obs=next_state.info["final_obs"], terminal=next_state.info["crashed"],
-        )
-        buffer = sac.buffer_insert(loc.buffer, transition)
+        step = sac.EnvStep(obs=obs, action=action, reward=next_state.reward * scale,
+                           next_obs=next_state.info["final_obs"], terminal=next_state.info["crashed"],
+                           done=next_state.done)
+        if n_step == 1:
+            recent = None
+            buffer = sac.buffer_insert(loc.buffer, sac.n_step_transition(jax.tree.map(lambda x: x[None], step), gamma))
+        else:  # the oldest of the last n steps becomes an n-step transition once n steps are known
+            window = jax.tree.map(lambda old, new: jnp.concatenate([old, new[None]]), loc.recent, step)
+            recent = jax.tree.map(lambda x: x[1:], window)
+            buffer = sac.buffer_insert(loc.buffer, sac.n_step_transition(window, gamma),
+                                       valid=rep.env_steps >= n_step - 1)
 
         # Episode bookkeeping (returns are unscaled rewards).
         ret = loc.episode_return + next_state.reward
@@ -279,7 +336,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             **{name: sums[name] + jnp.sum(next_state.metrics[name]) for name in REWARD_METRICS},
         }
         acc = {**acc, "sums": sums}
-        loc = loc.replace(env_state=next_state, buffer=buffer, episode_return=ret * (1.0 - done), key=key)
+        loc = loc.replace(env_state=next_state, buffer=buffer, episode_return=ret * (1.0 - done), key=key,
+                          recent=recent)
 
         def do_updates(rep):
             def one(rep, k):
@@ -329,24 +387,37 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         rep, loc, metrics = sharded_chunk(state.replicated, state.local)
         return TrainState(replicated=rep, local=loc), metrics
 
+    population = config.run.num_seeds
+    if population > 1:  # K learners: every leaf gets a leading member axis
+        rep_spec, loc_spec = PartitionSpec(None), PartitionSpec(None, AXIS)
+        single_init, single_chunk = init, chunk
+
+        def init(keys: jax.Array) -> TrainState:
+            return jax.vmap(single_init)(keys)
+
+        def chunk(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+            return jax.vmap(single_chunk)(state)
+
     shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
     jit_init = jax.jit(init, out_shardings=shardings)
     jit_chunk = jax.jit(chunk, donate_argnums=0)
 
     evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
+    members = make_evaluator(config, env, actor, obs_mean, obs_std, population=population) if population > 1 else None
     return Trainer(config=config, env=env, actor=actor, critic=critic, mesh=mesh, init=jit_init,
-                   chunk=jit_chunk, evaluate=evaluate, obs_mean=obs_mean, obs_std=obs_std)
+                   chunk=jit_chunk, evaluate=evaluate, obs_mean=obs_mean, obs_std=obs_std, evaluate_members=members)
 
 
 def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
-                   obs_std: jax.Array) -> Callable[[Any, jax.Array], dict]:
+                   obs_std: jax.Array, population: int = 1) -> Callable[[Any, jax.Array], dict]:
     """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
     episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
     rotors, wind and vehicles (its `randomize_params`) and `config.eval.trajectory`'s goal,
     flown by `quadjax.rollout.engine.fly`; returns, by name, the mean return (`eval_return`),
     the crashes (`eval_crashes`) and the mean and worst rmse over t >= 5 s (`eval_rmse_mean`,
-    `eval_rmse_worst`; inf for a crashed flight)."""
+    `eval_rmse_worst`; inf for a crashed flight). With `population` > 1 the actor parameters have a
+    leading member axis and each figure is one per member, every member flying the same starts."""
     eval_steps = int(round(config.eval.seconds / float(env.params.dt)))
     # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
     spec = SPEC_START
@@ -366,7 +437,7 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
         return {"eval_return": jnp.mean(acc["return"]), "eval_crashes": jnp.sum(acc["crashed"]),
                 "eval_rmse_mean": jnp.mean(rmse), "eval_rmse_worst": jnp.max(rmse)}
 
-    return jax.jit(evaluate)
+    return jax.jit(evaluate if population == 1 else jax.vmap(evaluate, in_axes=(0, None)))
 
 
 def _first_step_at(seconds: float, dt: float) -> int:
