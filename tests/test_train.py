@@ -387,8 +387,8 @@ def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(
 def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     import jax
 
-    from quadjax.runs.checkpoint import load_checkpoint as load
     from quadjax.agents.sac.trainer import make_trainer
+    from quadjax.runs.checkpoint import load_checkpoint as load
 
     config = tiny_config(**{"run.num_seeds": 2, "run.total_steps": 40})
     run = train(config, run_dir=tmp_path / "run", progress=False)
