@@ -24,6 +24,9 @@ SHORT_RUN = {
     "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 4,
     "refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
     "refine.transient_horizon": 5,
+    # The SAC recipe these figures were pinned with (one-step returns, plain critics, alpha from 0.1),
+    # which the paper_hover preset has since left: the pin keeps proving that computation unchanged.
+    "sac.n_step": 1, "sac.critic_layer_norm": False, "sac.init_alpha": 0.1, "eval.stop_on_pass": False,
 }
 """A short SAC run with refinement, as dotted overrides of the paper_hover preset."""
 HOVER_SEEDS = 4

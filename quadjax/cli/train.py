@@ -4,6 +4,7 @@
     python -m quadjax.train --preset tracking --run.seed 3 --sac.num-envs 512
     python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
     python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
+    python -m quadjax.train --run-dir runs/two --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0
 
 (also `quadjax train` and `python -m quadjax.cli.train`). The starting config is a preset
 (`--preset`, default paper_hover), a run's config.json (`--config`) or, with `--resume`,
@@ -32,6 +33,7 @@ from pathlib import Path
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.cli._tyro import describe, parse_config
+from quadjax.runs import distributed
 from quadjax.runs.checkpoint import CheckpointError
 from quadjax.runs.training import TrainingDiverged, train
 
@@ -54,6 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: on)")
+    multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
+                                      "same command with its own --process-id and the same --run-dir)")
+    multi.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    multi.add_argument("--num-processes", type=int, default=1, help="processes in the run (default 1)")
+    multi.add_argument("--process-id", type=int, default=0, help="this process's index, 0 .. N-1")
     return parser
 
 
@@ -83,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
         config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        if args.num_processes > 1 or args.coordinator:
+            if not args.coordinator:
+                raise ValueError("--num-processes > 1 needs --coordinator HOST:PORT (process 0's address)")
+            distributed.initialize(args.coordinator, args.num_processes, args.process_id)
         if args.resume:
             run_dir = train(run_dir=args.resume, resume=True, progress=args.progress)
         else:
@@ -90,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TrainingDiverged, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if not distributed.is_main():
+        return 0
     print(f"run directory: {run_dir}\npolicy: {run_dir / 'policy.npz'}")
     if (run_dir / "best_policy.npz").exists():
         print(f"best evaluated policy: {run_dir / 'best_policy.npz'}")

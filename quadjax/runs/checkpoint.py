@@ -16,6 +16,7 @@ import jax
 import numpy as np
 from flax import serialization
 
+from quadjax.runs.distributed import to_devices
 from quadjax.utils import atomic_write_bytes
 
 __all__ = ["save_checkpoint", "load_checkpoint", "save_networks", "warm_start", "CheckpointError", "WARM_START_FIELDS"]
@@ -43,14 +44,15 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
         raise CheckpointError(f"no checkpoint at {path}")
     try:
         payload = serialization.msgpack_restore(path.read_bytes())
-        host_template = jax.device_get(template)
+        # The template's shapes only (its arrays may be sharded across processes).
+        host_template = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), template)
         state = serialization.from_state_dict(host_template, payload["state"])
     except Exception as err:  # noqa: BLE001 - msgpack/flax raise many types for bad files
         raise CheckpointError(f"checkpoint {path} is corrupt or does not match this config: {err}") from err
     for got, want in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(host_template)):
-        if np.shape(got) != np.shape(want):
+        if np.shape(got) != want.shape:
             raise CheckpointError(f"checkpoint {path} holds an array of shape {np.shape(got)} where this config "
-                                  f"needs {np.shape(want)} (different config or device count?)")
+                                  f"needs {want.shape} (different config or device count?)")
     return state, int(payload["next_chunk"])
 
 
@@ -101,5 +103,5 @@ def warm_start(state: Any, source: str | Path) -> Any:
             if np.shape(got) != np.shape(want):
                 raise CheckpointError(f"run.init_from: {name} in {path} has an array of shape {np.shape(got)} where "
                                       f"this config needs {np.shape(want)} (different network widths?)")
-        changes[name] = jax.device_put(value, jax.tree.map(lambda x: x.sharding, getattr(replicated, name)))
+        changes[name] = to_devices(value, getattr(replicated, name))
     return state.replace(replicated=replicated.replace(**changes))

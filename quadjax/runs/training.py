@@ -37,6 +37,7 @@ from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
 from quadjax.agents.refine import trainer_refiner
 from quadjax.agents.sac.trainer import Trainer, all_finite, describe_throughput, make_trainer
 from quadjax.policy.export import export_policy
+from quadjax.runs import distributed
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.runs.plots import plot_training_curves
 
@@ -145,11 +146,17 @@ def _chunk_row(metrics: dict) -> tuple[dict, int, int]:
     return row, int(bad), bad_member
 
 
-def _evaluate(trainer, state, key: jax.Array, row: dict, run_dir: Path) -> int:
+def _member_view(trainer, state, member: int) -> Any:
+    """A population state's learner `member` (its networks and counters, not its envs or buffer):
+    what exports and warm-start files read."""
+    return state.replace(replicated=trainer.member(state.replicated, member), local=None)
+
+
+def _evaluate(trainer, state, key: jax.Array, row: dict, population_log: Path | None) -> int:
     """Evaluate the policy of `state` into `row` (its `eval_*` figures); returns the member whose
     figures they are. A population evaluates every member on the same starts, keeps the best one's
     figures with its index (`eval_member`) and the number of passing members (`eval_members_passed`),
-    and writes every member's figures to population.csv."""
+    and appends every member's figures to `population_log` (population.csv; None: not written)."""
     params = trainer.policy_params(state)
     if trainer.population == 1:
         row.update({k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()})
@@ -157,8 +164,8 @@ def _evaluate(trainer, state, key: jax.Array, row: dict, run_dir: Path) -> int:
     figures = jax.device_get(trainer.evaluate_members(params, key))
     members = [{"chunk": row["chunk"], "member": m, "seed": trainer.config.run.seed + m,
                 **{k: float(v[m]) for k, v in figures.items()}} for m in range(trainer.population)]
-    for member in members:
-        _append_row(run_dir / "population.csv", member)
+    for member in members if population_log is not None else ():
+        _append_row(population_log, member)
     best = min(members, key=_rank)
     row.update({**_evaluation(best), "eval_member": best["member"],
                 "eval_members_passed": sum(passes(m, trainer.config) for m in members)})
@@ -189,7 +196,11 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
 
     `resume=True` continues the run in `run_dir` from its checkpoint (its own
     config.json is used). `stop_after_chunks` ends the call early (for tests
-    and for splitting long runs); the run can be resumed later."""
+    and for splitting long runs); the run can be resumed later.
+
+    In a multi-process run (`quadjax.runs.distributed.initialize` first) every process calls
+    this with the same arguments and `run_dir`; process 0 writes the run directory and does
+    the refinement, the others train with it and return when SAC ends."""
     if resume:
         if run_dir is None:
             raise ValueError("resume needs the run directory")
@@ -200,6 +211,9 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     else:
         config = config or load_preset(DEFAULT_PRESET)
     trainer = make_trainer(config)  # validates the config before compiling anything
+    main = distributed.is_main()
+    if run_dir is None and distributed.process_count() > 1:
+        raise ValueError("a multi-process run needs its run directory (--run-dir), the same in every process")
     run_dir = Path(run_dir) if run_dir is not None else _run_dir(config)
     ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
     best_path = run_dir / "best_policy.npz"
@@ -208,26 +222,28 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     start_chunk = 0
     if resume and ckpt_path.exists():
         restored, start_chunk = load_checkpoint(ckpt_path, state)
-        state = jax.device_put(restored, jax.tree.map(lambda x: x.sharding, state))
+        state = distributed.to_devices(restored, state)
         for log in (csv_path, run_dir / "population.csv"):  # drop rows the checkpoint does not cover
-            if log.exists():
+            if log.exists() and main:
                 fields, kept = _read_log(log, start_chunk)
                 _write_rows(log, kept, fields)
     elif resume:
-        _write_rows(csv_path, [])
+        if main:
+            _write_rows(csv_path, [])
     else:
         if config.run.init_from:
             state = warm_start(state, config.run.init_from)  # fails before the run directory exists
-        run_dir.mkdir(parents=True, exist_ok=False)
-        config.save(run_dir / "config.json")
+        if main:
+            run_dir.mkdir(parents=True, exist_ok=False)
+            config.save(run_dir / "config.json")
 
     tb = None
-    if config.run.tensorboard:
+    if config.run.tensorboard and main:
         from tensorboardX import SummaryWriter
         tb = SummaryWriter(str(run_dir / "tb"), purge_step=start_chunk * config.run.chunk_steps or None)
 
     bar = None
-    if progress:
+    if progress and main:
         bar = tqdm(total=config.num_chunks * config.run.chunk_steps * config.sac.num_envs, initial=start_chunk *
                    config.run.chunk_steps * config.sac.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
                    desc=config.run.name)
@@ -244,10 +260,14 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     end_chunk = config.num_chunks if stop_after_chunks is None else min(config.num_chunks,
                                                                         start_chunk + stop_after_chunks)
     eval_key = jax.random.PRNGKey(config.run.seed + 1_000_003)
+    run_chunk = trainer.chunk
+    if distributed.process_count() > 1 and not sac_done:  # compiled before the processes meet (see distributed)
+        run_chunk = trainer.chunk.lower(state).compile()
     try:
         for chunk in range(start_chunk, start_chunk if sac_done else end_chunk):
+            distributed.barrier("chunk")
             t0 = time.perf_counter()
-            state, metrics = trainer.chunk(state)
+            state, metrics = run_chunk(state)
             metrics, first_bad, bad_member = _chunk_row(jax.device_get(metrics))
             seconds = time.perf_counter() - t0
             rep = trainer.member(state.replicated, 0)  # the counters: every member steps together
@@ -269,17 +289,21 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             evaluated = False
             if config.eval.every and ((chunk + 1) % config.eval.every == 0 or last):
                 evaluated = True
-                member = latest_member = _evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), row, run_dir)
+                member = latest_member = _evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), row,
+                                                   run_dir / "population.csv" if main else None)
                 if _is_better(row, best):
                     best = row
-                    _export(trainer, trainer.member(state, member), best_path,
-                            {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
-                             "seed": config.run.seed + member, **_evaluation(row)})
-                    # warm start: --run.init-from
-                    save_networks(run_dir / "best_networks.msgpack", trainer.member(state, member))
-            sac_done = evaluated and config.eval.stop_on_pass and passes(row, config)
+                    if main:
+                        _export(trainer, _member_view(trainer, state, member), best_path,
+                                {"env_steps": int(rep.env_steps), "updates": int(rep.updates),
+                                 "seed": config.run.seed + member, **_evaluation(row)})
+                        # warm start: --run.init-from
+                        save_networks(run_dir / "best_networks.msgpack", _member_view(trainer, state, member))
+            # Every process leaves together, on process 0's evaluation.
+            sac_done = distributed.agree(evaluated and config.eval.stop_on_pass and passes(row, config))
             last = last or sac_done
-            _append_row(csv_path, row)
+            if main:
+                _append_row(csv_path, row)
             if tb is not None:
                 for key, value in row.items():
                     if key != "chunk" and value is not None and math.isfinite(float(value)):
@@ -289,19 +313,22 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                 bar.set_postfix(ret=f"{row['episode_return']:.1f}", alpha=f"{row['alpha']:.3f}",
                                 upd_s=f"{row['updates_per_s']:.0f}")
             if (chunk + 1) % config.run.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
-                save_checkpoint(ckpt_path, state, chunk + 1)
-                counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
-                latest = trainer.member(state, latest_member)  # a population's member of the latest evaluation
-                _export(trainer, latest, policy_path, counts)
-                if config.run.policy_snapshots:
-                    _export(trainer, latest, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
-                plot_training_curves(csv_path, run_dir / "training_curves.png")
+                host = distributed.host_copy(state)  # every process takes part in gathering the shards
+                if main:
+                    save_checkpoint(ckpt_path, host, chunk + 1)
+                    counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
+                    latest = _member_view(trainer, host, latest_member)  # a population's latest evaluated member
+                    _export(trainer, latest, policy_path, counts)
+                    if config.run.policy_snapshots:
+                        _export(trainer, latest, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
+                    plot_training_curves(csv_path, run_dir / "training_curves.png")
+                del host
             if sac_done:
                 break
         if bar is not None:
             bar.close()
             bar = None
-        if (sac_done or end_chunk == config.num_chunks) and config.refine.iterations > 0:
+        if (sac_done or end_chunk == config.num_chunks) and config.refine.iterations > 0 and main:
             best_actor = _best_actor(run_dir, trainer, state) if best is not None else None
             counters = trainer.member(state.replicated, 0)
             source = best if best is not None else {"env_steps": int(counters.env_steps),
