@@ -33,11 +33,12 @@ from pathlib import Path
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.cli._tyro import describe, parse_config
+from quadjax.policy.runtime import Policy
 from quadjax.runs import distributed
 from quadjax.runs.checkpoint import CheckpointError
 from quadjax.runs.training import TrainingDiverged, train
 
-__all__ = ["build_parser", "load_start", "parse_config", "main"]
+__all__ = ["build_parser", "load_start", "parse_config", "main", "summary"]
 
 PROG = "python -m quadjax.train"
 
@@ -107,8 +108,28 @@ def main(argv: list[str] | None = None) -> int:
     if (run_dir / "best_policy.npz").exists():
         print(f"best evaluated policy: {run_dir / 'best_policy.npz'}")
     if (run_dir / "refined_policy.npz").exists():
-        print(f"refined policy (the one to fly): {run_dir / 'refined_policy.npz'}")
+        print(f"refined policy: {run_dir / 'refined_policy.npz'}")
+    print(summary(run_dir))
     return 0
+
+
+def summary(run_dir: Path) -> str:
+    """The policy to fly (refined, else best evaluated, else latest), its evaluation's figures
+    and whether they pass, and the training curves' figure."""
+    config = TrainConfig.load(run_dir / "config.json")
+    for name in ("refined_policy.npz", "best_policy.npz", "policy.npz"):
+        if (run_dir / name).exists():
+            break
+    meta = Policy.load(run_dir / name).metadata
+    lines = [f"policy to fly: {run_dir / name}"]
+    if "meta_eval_crashes" in meta:
+        crashes, worst = float(meta["meta_eval_crashes"]), float(meta["meta_eval_rmse_worst"])
+        verdict = "passes" if crashes == 0 and worst <= config.eval.pass_rmse else "does NOT pass"
+        lines.append(f"  its evaluation ({config.eval.envs} {config.eval.trajectory} starts, {config.eval.seconds:g} s): "
+                     f"{crashes:g} crashes, worst rmse {worst:.3f} m, mean {float(meta['meta_eval_rmse_mean']):.3f} m: "
+                     f"{verdict} (no crash, worst <= {config.eval.pass_rmse:g} m)")
+    lines.append(f"training curves: {run_dir / 'training_curves.png'}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
