@@ -209,7 +209,7 @@ def test_help_shows_the_default_presets_values(capsys):
     assert text.startswith("usage: python -m quadjax.train")
     # each field with its type, its docstring and the chosen preset's value (the class default is 27000)
     assert "--run.total-steps INT Vectorised env steps in the run" in text
-    assert "(default: 30000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
+    assert "(default: 20000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
     assert "--sac.grad-clip {None}|FLOAT" in text and "--run.tensorboard, --run.no-tensorboard" in text
     assert "--task.failed-rotors [INT [INT ...]]" in text and "--preset PRESET" in text
     tracking = _help(capsys, ["--preset", "tracking", "--help"])
@@ -368,7 +368,7 @@ def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(
     the first evaluation: SAC stops there, and the refinement keeps the starting policy."""
     config = tiny_config(**{"run.init_from": "policies/tracking.networks.msgpack", "sac.learning_starts": 1000,
                             "sac.actor_hidden": (64, 64), "sac.critic_hidden": (64, 64, 64),
-                            "eval.stop_on_pass": True, "eval.pass_rmse": 0.5, "refine.iterations": 50})
+                            "sac.critic_layer_norm": False, "eval.stop_on_pass": True, "eval.pass_rmse": 0.5, "refine.iterations": 50})
     run = train(config, run_dir=tmp_path / "run", progress=False)
     logged = rows(run)
     assert [r["chunk"] for r in logged] == ["0", "1"]  # of 4: the evaluation after chunk 1 passed

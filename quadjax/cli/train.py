@@ -116,10 +116,10 @@ def main(argv: list[str] | None = None) -> int:
 def summary(run_dir: Path) -> str:
     """The policy to fly (refined, else best evaluated, else latest), its evaluation's figures
     and whether they pass, and the training curves' figure."""
-    config = TrainConfig.load(run_dir / "config.json")
-    for name in ("refined_policy.npz", "best_policy.npz", "policy.npz"):
-        if (run_dir / name).exists():
-            break
+    names = [n for n in ("refined_policy.npz", "best_policy.npz", "policy.npz") if (run_dir / n).exists()]
+    if not names or not (run_dir / "config.json").exists():
+        return f"no policy in {run_dir} yet"
+    config, name = TrainConfig.load(run_dir / "config.json"), names[0]
     meta = Policy.load(run_dir / name).metadata
     lines = [f"policy to fly: {run_dir / name}"]
     if "meta_eval_crashes" in meta:
