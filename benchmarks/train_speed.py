@@ -86,6 +86,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--root", help="where the runs are written (default: a temporary folder)")
     parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
+    parser.add_argument("--section", default="train_speed", help="the RESULTS.md section to write")
     parser.add_argument("extra", nargs="*", help="training flags for every run (after --)")
     args = parser.parse_args()
     root = Path(args.root or tempfile.mkdtemp(prefix="quadjax-train-speed-"))
@@ -124,10 +125,11 @@ def main() -> None:
               f"{_summary(pipeline, budget)}.",
               f"SAC alone: {sum(s is not None for s in sac_alone)} of {len(sac_alone)} seeds pass; "
               f"{_summary(sac_alone, budget)}."]
-    text = "## Training speed (`benchmarks/train_speed.py`)\n\n" + "\n".join(lines)
+    title = "Training speed" + (f", preset {args.preset}" if args.section != "train_speed" else "")
+    text = f"## {title} (`benchmarks/train_speed.py`)\n\n" + "\n".join(lines)
     print(text)
     if not args.no_write:
-        write_section("train_speed", text)
+        write_section(args.section, text)
 
 
 if __name__ == "__main__":
