@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(start, Policy):
             widths = tuple(int(w.shape[1]) for w in start.weights[:-1])
             config = config.replace(**{"sac.actor_hidden": widths})
+        # Asked to refine, it refines all its iterations (--eval.stop-on-pass stops at the first pass).
+        config = config.replace(**{"eval.stop_on_pass": False})
         config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
         iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
         if iterations < 1:
