@@ -20,16 +20,40 @@ from quadjax.runs.training import TrainingDiverged, _is_better, refine_run, trai
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"
 
+# Compiling a refiner's programs dominates this file (XLA's CPU compiler; every refinement
+# setting is a constant of the program, so a new value is a new compile). The tests of the
+# paper_hover task therefore share one trainer and one refiner per distinct config
+# (`Hover.refiner`): SMALL is the refinement they start from, FRESH adds fresh-failure flights,
+# and WEIGHTED is the plain-error fresh-failure refiner (no smoothness term, a transient weight
+# other than 1) both the transient-weight and the relative-floor tests read.
+SMALL = {"refine.envs": 4, "refine.horizon": 10, "refine.chunk": 2, "refine.transient_envs": 0}
+FRESH = {"refine.transient_envs": 4, "refine.transient_horizon": 30}
+WEIGHTED = {"refine.huber": 0.01, **FRESH, "refine.smoothness": 0.0, "refine.transient_weight": 0.25}
 
-def _setup(**changes):
-    """The paper_hover task with a small refinement (no fresh-failure flights unless asked)."""
-    changes = {"refine.envs": 8, "refine.horizon": 20, "refine.chunk": 2, "refine.transient_envs": 0, **changes}
-    config = load_preset("paper_hover").with_overrides(changes)
-    trainer = make_trainer(config)
-    policy = Policy.load(SHIPPED)
-    actor = actor_params_from_policy(policy, config.sac.init_log_std)
-    act = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean, trainer.obs_std)  # noqa: E731
-    return config, trainer, policy, actor, act
+
+class Hover:
+    """The paper_hover task with a small refinement (SMALL) and the shipped policy as actor parameters."""
+
+    def __init__(self):
+        self.config = load_preset("paper_hover").with_overrides(SMALL)
+        self.trainer = trainer = make_trainer(self.config)
+        self.policy = Policy.load(SHIPPED)
+        self.actor = actor_params_from_policy(self.policy, self.config.sac.init_log_std)
+        self.act = lambda p, obs: deterministic_action(trainer.actor, p, obs, trainer.obs_mean,  # noqa: E731
+                                                       trainer.obs_std)
+        self._refiners: dict = {}
+
+    def refiner(self, **changes):
+        """`make_refiner` for the config with `changes` (dotted overrides), built once per distinct config."""
+        config = self.config.replace(**changes) if changes else self.config
+        if config not in self._refiners:
+            self._refiners[config] = make_refiner(config, self.trainer.env, self.act)
+        return self._refiners[config]
+
+
+@pytest.fixture(scope="module")
+def hover() -> Hover:
+    return Hover()
 
 
 def _scalars(terms: dict) -> dict:
@@ -37,16 +61,14 @@ def _scalars(terms: dict) -> dict:
     return {k: float(v) for k, v in terms.items() if k != "vehicle_costs"}
 
 
-def test_an_exported_policy_becomes_actor_parameters_with_the_same_actions():
-    _, _, policy, actor, act = _setup()
+def test_an_exported_policy_becomes_actor_parameters_with_the_same_actions(hover):
     obs = np.random.default_rng(0).normal(size=(16, 22)).astype(np.float32) * 0.3
     obs[:, 18:22] = 0.55
-    np.testing.assert_allclose(np.asarray(act(actor, jnp.asarray(obs))), policy(obs), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(hover.act(hover.actor, jnp.asarray(obs))), hover.policy(obs), atol=1e-5)
 
 
-def test_the_refinement_gradient_descends_its_loss():
-    config, trainer, _, actor, act = _setup()
-    refiner = make_refiner(config, trainer.env, act)
+def test_the_refinement_gradient_descends_its_loss(hover):
+    actor, refiner = hover.actor, hover.refiner()
     state = refiner.init(actor, jax.random.PRNGKey(0))
     loss, grads = refiner.loss_and_grad(actor, state.env_state)
     norm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
@@ -57,16 +79,15 @@ def test_the_refinement_gradient_descends_its_loss():
     assert float(lower) < float(loss) < float(higher)
 
 
-def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
+def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss(hover):
     """The transient term: fresh failures, plain squared error (the Huber cap leaves it alone),
     added to the loss; and its gradient still descends the whole loss."""
-    base, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
-    key, env_state, terms, refiners = jax.random.PRNGKey(3), None, {}, {}
+    actor, key, terms, refiners = hover.actor, jax.random.PRNGKey(3), {}, {}
+    # The continuing flights at the start (`init` resets refine.envs flights: the Huber cap and the
+    # fresh-failure settings play no part in it).
+    env_state = hover.refiner().init(actor, jax.random.PRNGKey(0)).env_state
     for huber in (0.01, 1.0):
-        config = base.replace(**{"refine.huber": huber, "refine.transient_envs": 4, "refine.transient_horizon": 30})
-        refiners[huber] = make_refiner(config, trainer.env, act)
-        if env_state is None:
-            env_state = refiners[huber].init(actor, jax.random.PRNGKey(0)).env_state
+        refiners[huber] = hover.refiner(**{"refine.huber": huber, **FRESH})
         terms[huber] = _scalars(refiners[huber].loss_terms(actor, env_state, key))
     small, large = terms[0.01], terms[1.0]
     assert small["transient_squared_error"] > 0
@@ -80,9 +101,7 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
                                rtol=0, atol=1e-6 * large["loss"])
 
     # refine_transient_weight scales the fresh-failure term (no smoothness term: the loss is the two errors).
-    weighted = make_refiner(base.replace(**{"refine.huber": 0.01, "refine.transient_envs": 4,
-                                            "refine.transient_horizon": 30, "refine.smoothness": 0.0,
-                                            "refine.transient_weight": 0.25}), trainer.env, act)
+    weighted = hover.refiner(**WEIGHTED)
     w = _scalars(weighted.loss_terms(actor, env_state, key))
     np.testing.assert_allclose(w["transient_squared_error"], small["transient_squared_error"], rtol=1e-5)
     np.testing.assert_allclose(w["loss"], w["squared_error"] + 0.25 * w["transient_squared_error"], rtol=1e-5)
@@ -95,27 +114,26 @@ def test_fresh_failure_flights_add_their_uncapped_squared_error_to_the_loss():
     assert float(refiner.loss_terms(stepped, env_state, key)["loss"]) < float(loss)
 
 
-def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
+def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost(hover):
     """With refine_relative_floor the continuing flights' term is the vehicles' window costs c_i
     weighted by 1 / (floor + c_i), the weights scaled to mean 1: the plain mean as the floor grows
     large, and a gradient (descending the loss) unlike the plain one; the fresh-failure term is
     left plain."""
-    base, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
-    plain = make_refiner(base, trainer.env, act)
+    actor, base, plain = hover.actor, hover.config, hover.refiner()
     env_state = plain.chunk(plain.init(actor, jax.random.PRNGKey(1)))[0].env_state
     terms = plain.loss_terms(actor, env_state)
     costs = np.asarray(terms["vehicle_costs"], np.float64)
     assert costs.shape == (4,) and np.ptp(costs) > 0.1 * costs.max()  # the vehicles differ
     np.testing.assert_allclose(float(terms["loss"]), costs.mean(), rtol=1e-5)
     floor = 1e-4
-    relative = make_refiner(base.replace(**{"refine.relative_floor": floor}), trainer.env, act)
+    relative = hover.refiner(**{"refine.relative_floor": floor})
+    # The loss (the value `loss_and_grad` differentiates) is the weighted mean of the plain refiner's costs.
+    loss, grads = relative.loss_and_grad(actor, env_state)
     w = 1.0 / (floor + costs)
-    np.testing.assert_allclose(float(relative.loss_terms(actor, env_state)["loss"]), np.sum(w * costs) / np.sum(w),
-                               rtol=1e-5)
-    huge = make_refiner(base.replace(**{"refine.relative_floor": 1e6}), trainer.env, act)
+    np.testing.assert_allclose(float(loss), np.sum(w * costs) / np.sum(w), rtol=1e-5)
+    huge = hover.refiner(**{"refine.relative_floor": 1e6})
     np.testing.assert_allclose(float(huge.loss_terms(actor, env_state)["loss"]), costs.mean(), rtol=1e-5)
 
-    loss, grads = relative.loss_and_grad(actor, env_state)
     _, plain_grads = plain.loss_and_grad(actor, env_state)
     flat = lambda g: np.concatenate([np.ravel(x) for x in jax.tree.leaves(g)])  # noqa: E731
     cosine = flat(grads) @ flat(plain_grads) / (np.linalg.norm(flat(grads)) * np.linalg.norm(flat(plain_grads)))
@@ -124,28 +142,26 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost():
     stepped = jax.tree.map(lambda p, g: p - 1e-3 * g / norm, actor, grads)
     assert float(relative.loss_and_grad(stepped, env_state)[0]) < float(loss)
 
-    # The fresh-failure term is the plain mean, with or without the floor.
-    fresh = {floor_: make_refiner(base.replace(**{"refine.relative_floor": floor_, "refine.transient_envs": 4,
-                                                  "refine.transient_horizon": 30, "refine.smoothness": 0.0}),
-                                  trainer.env, act).loss_terms(actor, env_state, jax.random.PRNGKey(3))
-             for floor_ in (0.0, floor)}
+    # The fresh-failure term is the plain mean (times refine.transient_weight), with or without the floor.
+    transient_weight = WEIGHTED["refine.transient_weight"]
+    fresh = {floor_: hover.refiner(**WEIGHTED, **{"refine.relative_floor": floor_}).loss_terms(
+                 actor, env_state, jax.random.PRNGKey(3)) for floor_ in (0.0, floor)}
     for t in fresh.values():
         c = np.asarray(t["vehicle_costs"], np.float64)
         w = 1.0 / (floor + c) if t is fresh[floor] else np.ones_like(c)
-        np.testing.assert_allclose(float(t["loss"]), np.sum(w * c) / np.sum(w) + float(t["transient_squared_error"]),
-                                   rtol=1e-5)
+        np.testing.assert_allclose(float(t["loss"]), np.sum(w * c) / np.sum(w) + transient_weight * float(
+            t["transient_squared_error"]), rtol=1e-5)
     with pytest.raises(ValueError, match=r"refine\.relative_floor"):
         base.replace(**{"refine.relative_floor": -1.0}).validate()
 
 
-def test_refine_clip_gradient_changes_the_gradient_not_the_flights():
+def test_refine_clip_gradient_changes_the_gradient_not_the_flights(hover):
     """The paper_hover policy holds the rotor opposite the failed one at PWM 0: with the exact
     clip derivative that rotor tells the gradient nothing; with refine_clip_gradient it does."""
-    config, trainer, _, actor, act = _setup(**{"refine.envs": 4, "refine.horizon": 10})
-    exact = make_refiner(config, trainer.env, act)
+    actor, exact = hover.actor, hover.refiner()
     env_state = exact.chunk(exact.init(actor, jax.random.PRNGKey(0)))[0].env_state  # 0.2 s after the failure
     assert np.any(np.asarray(env_state.pipeline_state.pwm)[:, 2] == 0.0)
-    leaky = make_refiner(config.replace(**{"refine.clip_gradient": 0.1}), trainer.env, act)
+    leaky = hover.refiner(**{"refine.clip_gradient": 0.1})
     loss, grads = exact.loss_and_grad(actor, env_state)
     leaky_loss, leaky_grads = leaky.loss_and_grad(actor, env_state)
     assert float(loss) == float(leaky_loss)
@@ -185,10 +201,16 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
 def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
     """A non-finite actor only crashes, and the loss leaves crashed steps out (it can read 0):
     the run must still stop with an error, and export its best evaluation first."""
+    # No fresh-failure flights (the preset flies 64): they play no part in the divergence (the first
+    # chunk's loss is finite either way, the actor is not, and later chunks' losses read 0), and
+    # they would triple the compile of this refiner (its learning rate, a constant of the program,
+    # is this test's own).
     config = tiny_config(**{"refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5,
-                            "refine.lr": 1e38})
+                            "refine.transient_envs": 0, "refine.lr": 1e38})
     trainer = make_trainer(config)
-    actor = trainer.init(jax.random.PRNGKey(0)).replicated.actor
+    # On the host, as `train` hands the refinement its best actor: the refiner's `init` and the
+    # evaluation are then the programs the test above compiled (JAX's persistent compilation cache).
+    actor = jax.device_get(trainer.init(jax.random.PRNGKey(0)).replicated.actor)
     with pytest.raises(TrainingDiverged, match=r"refinement became non-finite .* holds its best evaluation"):
         refine_run(trainer, tmp_path, actor, progress=False, iterations=20)
     kept = Policy.load(tmp_path / "refined_policy.npz")

@@ -368,7 +368,8 @@ def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(
     the first evaluation: SAC stops there, and the refinement keeps the starting policy."""
     config = tiny_config(**{"run.init_from": "policies/tracking.networks.msgpack", "sac.learning_starts": 1000,
                             "sac.actor_hidden": (64, 64), "sac.critic_hidden": (64, 64, 64),
-                            "sac.critic_layer_norm": False, "eval.stop_on_pass": True, "eval.pass_rmse": 0.5, "refine.iterations": 50})
+                            "sac.critic_layer_norm": False, "eval.stop_on_pass": True, "eval.pass_rmse": 0.5,
+                            "refine.iterations": 50})
     run = train(config, run_dir=tmp_path / "run", progress=False)
     logged = rows(run)
     assert [r["chunk"] for r in logged] == ["0", "1"]  # of 4: the evaluation after chunk 1 passed
