@@ -10,7 +10,8 @@ starts, 40 s, no crash and worst-seed rmse <= 0.1 m), or at the preset's step bu
 refinement through the simulator takes over and stops at its first passing evaluation. The
 clock is the process's wall time; the SPEC hover check of the policy to fly (100 seeds, through
 `quadjax.inference`, other starts than the training evaluations') runs after it, off the clock,
-and decides whether the seed passed. "SAC alone" is the time at which SAC's own evaluation
+and decides whether the seed passed (at the preset's `eval.pass_rmse`: 0.1 m, the hover check's, for
+paper_hover; 0.3 m for quick). "SAC alone" is the time at which SAC's own evaluation
 passed, when it did. Median and worst over the seeds go to benchmarks/RESULTS.md (section
 train_speed) with the machine and its load.
 """
@@ -55,7 +56,7 @@ def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
     seconds = time.perf_counter() - t0
     load = os.getloadavg()[0]
     fly = run_dir / "refined_policy.npz" if (run_dir / "refined_policy.npz").exists() else run_dir / "best_policy.npz"
-    check = hover_check(Policy.load(fly), seeds=100)
+    check = hover_check(Policy.load(fly), seeds=100, threshold=load_preset(preset).eval.pass_rmse)
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     refined = (run_dir / "refine.csv").exists()
