@@ -48,7 +48,8 @@ def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
         host_template = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), template)
         state = serialization.from_state_dict(host_template, payload["state"])
     except Exception as err:  # noqa: BLE001 - msgpack/flax raise many types for bad files
-        raise CheckpointError(f"checkpoint {path} is corrupt or does not match this config: {err}") from err
+        raise CheckpointError(f"checkpoint {path} is corrupt or does not match this config (or was written by an "
+                              f"older quadjax, whose replay buffer had no discount field): {err}") from err
     for got, want in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(host_template)):
         if np.shape(got) != want.shape:
             raise CheckpointError(f"checkpoint {path} holds an array of shape {np.shape(got)} where this config "
