@@ -253,7 +253,8 @@ class SACConfig:
     """LayerNorm after each hidden layer of the critics (`quadjax.policy.networks.Critic`)."""
     actor_update_every: int = 1
     """Critic updates per actor and temperature update (2: the actor learns half as often,
-    on a critic that has moved on; TD3's delayed policy update)."""
+    on a critic that has moved on; TD3's delayed policy update). The logged actor_loss counts
+    the updates without an actor step as 0."""
 
     @property
     def resolved_target_entropy(self) -> float:
