@@ -10,7 +10,7 @@ import pytest
 from test_train import tiny_config
 
 from quadjax.agents.config import load_preset
-from quadjax.agents.refine import actor_params_from_policy, make_refiner
+from quadjax.agents.refine import RefineSettings, actor_params_from_policy, make_refiner
 from quadjax.agents.sac.trainer import make_trainer
 from quadjax.cli.refine import main
 from quadjax.policy.networks import deterministic_action
@@ -20,15 +20,18 @@ from quadjax.runs.training import TrainingDiverged, _is_better, refine_run, trai
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"
 
-# Compiling a refiner's programs dominates this file (XLA's CPU compiler; every refinement
-# setting is a constant of the program, so a new value is a new compile). The tests of the
-# paper_hover task therefore share one trainer and one refiner per distinct config
-# (`Hover.refiner`): SMALL is the refinement they start from, FRESH adds fresh-failure flights,
-# and WEIGHTED is the plain-error fresh-failure refiner (no smoothness term, a transient weight
-# other than 1) both the transient-weight and the relative-floor tests read.
+# Compiling a refiner's programs dominates this file (XLA's CPU compiler). The numeric settings
+# (`RefineSettings`) are values the programs take, but the sizes and the PWM clip's gradient are
+# constants of them: the tests of the paper_hover task therefore share one trainer and one
+# refiner per distinct STRUCTURE (`Hover.refiner`), given each config's settings. SMALL is the
+# refinement they start from, FRESH adds fresh-failure flights, and WEIGHTED is the plain-error
+# fresh-failure refiner (no smoothness term, a transient weight other than 1) both the
+# transient-weight and the relative-floor tests read.
 SMALL = {"refine.envs": 4, "refine.horizon": 10, "refine.chunk": 2, "refine.transient_envs": 0}
 FRESH = {"refine.transient_envs": 4, "refine.transient_horizon": 30}
 WEIGHTED = {"refine.huber": 0.01, **FRESH, "refine.smoothness": 0.0, "refine.transient_weight": 0.25}
+STRUCTURE = ("envs", "horizon", "chunk", "transient_envs", "transient_horizon", "clip_gradient", "episode_length")
+"""The refine fields that are constants of a refiner's programs."""
 
 
 class Hover:
@@ -44,11 +47,13 @@ class Hover:
         self._refiners: dict = {}
 
     def refiner(self, **changes):
-        """`make_refiner` for the config with `changes` (dotted overrides), built once per distinct config."""
+        """`make_refiner` for the config with `changes` (dotted overrides): built once per STRUCTURE,
+        with the changed config's numeric settings."""
         config = self.config.replace(**changes) if changes else self.config
-        if config not in self._refiners:
-            self._refiners[config] = make_refiner(config, self.trainer.env, self.act)
-        return self._refiners[config]
+        structure = tuple(getattr(config.refine, name) for name in STRUCTURE)
+        if structure not in self._refiners:
+            self._refiners[structure] = make_refiner(config, self.trainer.env, self.act)
+        return self._refiners[structure].with_settings(RefineSettings.of(config))
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +136,10 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost(hover):
     loss, grads = relative.loss_and_grad(actor, env_state)
     w = 1.0 / (floor + costs)
     np.testing.assert_allclose(float(loss), np.sum(w * costs) / np.sum(w), rtol=1e-5)
+    # Settings are values of the programs: a refiner built for the floor's config gives the same loss.
+    built = make_refiner(base.replace(**{"refine.relative_floor": floor}), hover.trainer.env, hover.act)
+    assert built.settings == relative.settings
+    assert float(built.loss_terms(actor, env_state)["loss"]) == float(relative.loss_terms(actor, env_state)["loss"])
     huge = hover.refiner(**{"refine.relative_floor": 1e6})
     np.testing.assert_allclose(float(huge.loss_terms(actor, env_state)["loss"]), costs.mean(), rtol=1e-5)
 

@@ -50,6 +50,13 @@ def tiny_config(**changes) -> TrainConfig:
     return load_preset("paper_hover").with_overrides({**TINY, **changes})
 
 
+def two_device_env() -> dict:
+    """This process's environment (the suite's XLA flags included: its optimisation level, which
+    also makes compiles fast) with two XLA CPU devices."""
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+    return {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+
+
 def rows(run_dir: Path) -> list[dict]:
     with (run_dir / "metrics.csv").open() as f:
         return list(csv.DictReader(f))
@@ -293,9 +300,8 @@ shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["
 assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
 print("ok", int(state.replicated.updates))
 """
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300,
-                         cwd=tmp_path)
+    out = subprocess.run([sys.executable, "-c", code], env=two_device_env(), capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "ok 60" in out.stdout
 
@@ -422,8 +428,9 @@ def _free_port() -> int:
 def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
     """The training command as processes 0 and 1 of one jax.distributed run (gloo on CPU)."""
     coordinator = f"127.0.0.1:{_free_port()}"
+    # One CPU device each (the suite's XLA flags kept: a run compiled at another optimisation
+    # level would not be bit-identical to the one-process run).
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
-    env.pop("XLA_FLAGS", None)
     return [subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", *args, "--coordinator",
                               coordinator, "--num-processes", "2", "--process-id", str(i)], env=env,
                              stdout=subprocess.DEVNULL, stderr=(log_dir / f"process{i}.log").open("w"))
@@ -433,10 +440,9 @@ def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
 def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigkill(tmp_path):
     """jax.distributed data parallelism: two CPU processes train the same run as one process with
     two devices; one process SIGKILLed mid-run, then both resumed, loses nothing."""
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_PLATFORMS": "cpu"}
     one = tmp_path / "one"
     out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--run-dir", str(one),
-                          *TINY_ARGS], env=env, capture_output=True, text=True, timeout=300)
+                          *TINY_ARGS], env=two_device_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
 
     two = tmp_path / "two"

@@ -51,7 +51,7 @@ from quadjax.policy.networks import Actor, deterministic_action
 from quadjax.task.env import QuadrotorEnv
 from quadjax.task.wrappers import wrap_for_training
 
-__all__ = ["RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "trainer_refiner",
+__all__ = ["RefineSettings", "RefineState", "Refiner", "make_refiner", "refine_env", "refine_params", "trainer_refiner",
            "actor_params_from_policy", "policy_action_fn"]
 
 
@@ -68,10 +68,34 @@ class RefineState:
     """Draws the fresh failures of the transient flights."""
 
 
-def _huber_squared(dist: jax.Array, delta: float) -> jax.Array:
+def _huber_squared(dist: jax.Array, delta: jax.Array, delta_squared: jax.Array) -> jax.Array:
     """dist^2 up to `delta`, then growing linearly (2 delta dist - delta^2): far-off vehicles
     (transients, sharp turns of a path) pull on the policy no harder than one at `delta`."""
-    return jnp.where(dist <= delta, dist * dist, 2.0 * delta * dist - delta * delta)
+    return jnp.where(dist <= delta, dist * dist, 2.0 * delta * dist - delta_squared)
+
+
+class RefineSettings(NamedTuple):
+    """The refinement's numeric settings, handed to its jitted programs as values (so a new
+    value is not a new compile); the sizes (flights, horizons, chunk) and the PWM clip's
+    gradient stay constants of the programs. `of(config)` reads them from a training config."""
+
+    lr: float
+    grad_clip: float
+    huber: float
+    huber_squared: float
+    """huber^2 in float64, as a constant of the program would be, then rounded to float32."""
+    smoothness: float
+    transient_weight: float
+    relative_floor: float
+    crash_distance: float
+    crash_distance_squared: float
+
+    @classmethod
+    def of(cls, config: TrainConfig) -> RefineSettings:
+        r, crash = config.refine, config.task.crash_distance
+        return cls(lr=r.lr, grad_clip=r.grad_clip, huber=r.huber, huber_squared=r.huber * r.huber,
+                   smoothness=r.smoothness, transient_weight=r.transient_weight, relative_floor=r.relative_floor,
+                   crash_distance=crash, crash_distance_squared=crash * crash)
 
 
 def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
@@ -82,13 +106,32 @@ def refine_env(config: TrainConfig, base: QuadrotorEnv) -> Any:
     return wrap_for_training(QuadrotorEnv(env_config, base.params, randomize_params=base.randomize_params))
 
 
-class Refiner(NamedTuple):
-    """The jitted pieces of the refinement (see `make_refiner`)."""
+@dataclasses.dataclass(frozen=True)
+class Refiner:
+    """The jitted pieces of the refinement (see `make_refiner`), with the numeric settings they use."""
 
     init: Callable[[Any, jax.Array], RefineState]
-    chunk: Callable[[RefineState], tuple[RefineState, dict]]
-    loss_and_grad: Callable[[Any, Any], tuple[jax.Array, Any]]
-    loss_terms: Callable[[Any, Any], dict]
+    programs: tuple[Callable, Callable, Callable]
+    """The jitted chunk, loss-and-gradient and loss terms, each taking the settings as its last argument."""
+    settings: RefineSettings
+    """The numeric settings `chunk`, `loss_and_grad` and `loss_terms` use (`with_settings` for others)."""
+
+    def with_settings(self, settings: RefineSettings) -> Refiner:
+        """The same compiled programs with other numeric settings."""
+        return dataclasses.replace(self, settings=settings)
+
+    def chunk(self, state: RefineState) -> tuple[RefineState, dict]:
+        return self.programs[0](state, self.settings)
+
+    def loss_and_grad(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> tuple[jax.Array, Any]:
+        return self.programs[1](actor_params, env_state, _default_key(key), self.settings)
+
+    def loss_terms(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> dict:
+        return self.programs[2](actor_params, env_state, _default_key(key), self.settings)
+
+
+def _default_key(key: jax.Array | None) -> jax.Array:
+    return jax.random.PRNGKey(0) if key is None else key
 
 
 def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any, jax.Array], jax.Array]) -> Refiner:
@@ -98,14 +141,17 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
     continuing-flight (Huber) and fresh-failure (plain) squared errors and each continuing
     flight's cost (`vehicle_costs`), without the gradient.
-    All jitted. `policy(actor_params, raw_obs) -> action` is the deterministic,
-    exported behaviour (`quadjax.policy.networks.deterministic_action`)."""
+    All jitted; `chunk`, `loss_and_grad` and `loss_terms` use the config's numeric settings
+    (`RefineSettings`), and `Refiner.with_settings` runs the same compiled programs with others.
+    `policy(actor_params, raw_obs) -> action` is the deterministic, exported behaviour
+    (`quadjax.policy.networks.deterministic_action`)."""
     env = refine_env(config, base)
-    optimizer = optax.chain(optax.clip_by_global_norm(config.refine.grad_clip), optax.adam(config.refine.lr))
-    weight = config.refine.smoothness
-    crash_distance = config.task.crash_distance
+    r = config.refine
 
-    def fly(actor_params, env_state, horizon: int, delta: float):
+    def optimizer(s: RefineSettings) -> optax.GradientTransformation:
+        return optax.chain(optax.clip_by_global_norm(s.grad_clip), optax.adam(s.lr))
+
+    def fly(actor_params, env_state, horizon: int, delta, delta_squared):
         """`horizon` closed-loop steps; per step and vehicle: (huber error, squared PWM change, |PWM change|)."""
         def body(state, _):
             new = env.step(state, policy(actor_params, state.obs))
@@ -113,71 +159,67 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
             du = new.pipeline_state.pwm - state.pipeline_state.pwm
             live = 1.0 - new.done  # the step that ends an episode (and restarts it) is left out
             dist = jnp.sqrt(jnp.sum(error * error, axis=-1) + 1e-12)
-            return new, (_huber_squared(dist, delta) * live, jnp.sum(du * du, axis=-1) * live,
+            return new, (_huber_squared(dist, delta, delta_squared) * live, jnp.sum(du * du, axis=-1) * live,
                          jnp.sum(jnp.abs(du), axis=-1) * live)
 
         return jax.lax.scan(body, env_state, None, length=horizon)
 
-    def vehicle_costs(sq, smooth):
-        """Each vehicle's mean cost over the window."""
-        return jnp.mean(sq + weight * smooth, axis=0)
+    def continuing_term(costs, floor):
+        """The plain mean of the vehicles' costs, or (relative floor > 0) their mean weighted by
+        1 / (floor + cost), the weights scaled to mean 1 and held constant."""
+        w = jax.lax.stop_gradient(1.0 / (jnp.where(floor > 0, floor, 1.0) + costs))
+        return jnp.where(floor > 0, jnp.sum(w * costs) / jnp.sum(w), jnp.mean(costs))
 
-    def continuing_term(costs):
-        """The plain mean of the vehicles' costs, or (`refine.relative_floor` > 0) their mean weighted
-        by 1 / (floor + cost), the weights scaled to mean 1 and held constant."""
-        if not config.refine.relative_floor:
-            return jnp.mean(costs)
-        w = jax.lax.stop_gradient(1.0 / (config.refine.relative_floor + costs))
-        return jnp.sum(w * costs) / jnp.sum(w)
-
-    def window(actor_params, env_state, key):
-        final, (sq, smooth, du_abs) = fly(actor_params, env_state, config.refine.horizon, config.refine.huber)
-        costs = vehicle_costs(sq, smooth)
-        loss = continuing_term(costs)
+    def window(actor_params, env_state, key, s: RefineSettings):
+        final, (sq, smooth, du_abs) = fly(actor_params, env_state, r.horizon, s.huber, s.huber_squared)
+        costs = jnp.mean(sq + s.smoothness * smooth, axis=0)  # each vehicle's mean cost over the window
+        loss = continuing_term(costs, s.relative_floor)
         transient_sq = jnp.zeros(())
-        if config.refine.transient_envs:
+        if r.transient_envs:
             # Fresh failures, flown through the spin-up; squared error up to the crash distance.
-            fresh = env.reset(jax.random.split(key, config.refine.transient_envs))
-            _, (tsq, tsmooth, _) = fly(actor_params, fresh, config.refine.transient_horizon, crash_distance)
-            loss = loss + config.refine.transient_weight * jnp.mean(tsq + weight * tsmooth)
+            fresh = env.reset(jax.random.split(key, r.transient_envs))
+            _, (tsq, tsmooth, _) = fly(actor_params, fresh, r.transient_horizon, s.crash_distance,
+                                       s.crash_distance_squared)
+            loss = loss + s.transient_weight * jnp.mean(tsq + s.smoothness * tsmooth)
             transient_sq = jnp.mean(tsq)
         return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq, costs)
 
-    def one(state: RefineState, _):
-        key, sub = jax.random.split(state.key)
-        (loss, (env_state, sq, du, tsq, _)), grads = jax.value_and_grad(window, has_aux=True)(
-            state.actor, state.env_state, sub)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.actor)
-        new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state, env_state=env_state,
-                          iterations=state.iterations + 1, key=key)
-        metrics = {"loss": loss, "squared_error": sq, "pwm_change": du}
-        if config.refine.transient_envs:
-            metrics["transient_squared_error"] = tsq
-        return new, metrics
-
     def init(actor_params, key: jax.Array) -> RefineState:
         key, reset_key = jax.random.split(key)
-        env_state = env.reset(jax.random.split(reset_key, config.refine.envs))
-        return RefineState(actor=actor_params, opt_state=optimizer.init(actor_params), env_state=env_state,
-                           iterations=jnp.zeros((), jnp.int32), key=key)
+        env_state = env.reset(jax.random.split(reset_key, r.envs))
+        # Adam's state does not depend on the settings' values.
+        return RefineState(actor=actor_params, opt_state=optimizer(RefineSettings.of(config)).init(actor_params),
+                           env_state=env_state, iterations=jnp.zeros((), jnp.int32), key=key)
 
-    def chunk(state: RefineState) -> tuple[RefineState, dict]:
-        state, metrics = jax.lax.scan(one, state, None, length=config.refine.chunk)
+    def chunk(state: RefineState, s: RefineSettings) -> tuple[RefineState, dict]:
+        opt = optimizer(s)
+
+        def one(state: RefineState, _):
+            key, sub = jax.random.split(state.key)
+            (loss, (env_state, sq, du, tsq, _)), grads = jax.value_and_grad(window, has_aux=True)(
+                state.actor, state.env_state, sub, s)
+            updates, opt_state = opt.update(grads, state.opt_state, state.actor)
+            new = RefineState(actor=optax.apply_updates(state.actor, updates), opt_state=opt_state,
+                              env_state=env_state, iterations=state.iterations + 1, key=key)
+            metrics = {"loss": loss, "squared_error": sq, "pwm_change": du}
+            if r.transient_envs:
+                metrics["transient_squared_error"] = tsq
+            return new, metrics
+
+        state, metrics = jax.lax.scan(one, state, None, length=r.chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    def default_key(key):
-        return jax.random.PRNGKey(0) if key is None else key
-
-    def loss_and_grad(actor_params, env_state, key=None):
-        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, default_key(key))
+    def loss_and_grad(actor_params, env_state, key, s: RefineSettings):
+        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, key, s)
         return loss, grads
 
-    def loss_terms(actor_params, env_state, key=None) -> dict:
-        loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, default_key(key))
+    def loss_terms(actor_params, env_state, key, s: RefineSettings) -> dict:
+        loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, key, s)
         return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}
 
-    return Refiner(init=jax.jit(init), chunk=jax.jit(chunk, donate_argnums=0), loss_and_grad=jax.jit(loss_and_grad),
-                   loss_terms=jax.jit(loss_terms))
+    return Refiner(init=jax.jit(init),
+                   programs=(jax.jit(chunk, donate_argnums=0), jax.jit(loss_and_grad), jax.jit(loss_terms)),
+                   settings=RefineSettings.of(config))
 
 
 def trainer_refiner(trainer: Any) -> Refiner:
