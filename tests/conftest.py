@@ -57,8 +57,8 @@ def _no_x64_leak():
 
 # Files measured slowest (pytest --durations), started first: with xdist's file-by-file
 # scheduling a slow file left to the end runs alone on one worker while the others idle.
-SLOW_FILES_FIRST = ("test_train.py", "test_notebooks.py", "test_refine.py", "test_peers.py", "test_gym.py",
-                    "test_brax_interop.py", "test_robust.py", "test_eval.py")
+SLOW_FILES_FIRST = ("test_refine.py", "test_train.py", "test_distributed.py", "test_peers.py", "test_pins.py",
+                    "test_notebooks.py", "test_robust.py", "test_gym.py", "test_brax_interop.py", "test_eval.py")
 
 
 def pytest_collection_modifyitems(items: list) -> None:

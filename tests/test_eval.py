@@ -1,6 +1,7 @@
 """Evaluation: metrics on synthetic trajectories, run_cases consistency, the eval CLI and its errors."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -235,3 +236,18 @@ def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     (run / "checkpoint.msgpack").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="corrupt"):
         load_policy(run)
+
+
+def test_the_readme_results_region_is_the_one_generated_from_its_report():
+    """Nothing in README.md's results region is typed by hand: regenerated from the stored
+    eval/tracking/summary.json (in a copy beside the README, so its links resolve the same) it
+    comes out unchanged."""
+    from quadjax.report.tables import update_readme
+
+    copy = ROOT / f".readme-check-{os.getpid()}.md"
+    try:
+        copy.write_text((ROOT / "README.md").read_text())
+        update_readme(copy, ROOT / "eval" / "tracking")
+        assert copy.read_text() == (ROOT / "README.md").read_text()
+    finally:
+        copy.unlink(missing_ok=True)

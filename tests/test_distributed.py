@@ -1,0 +1,105 @@
+"""Data parallelism: two XLA CPU devices in one process, and two processes (jax.distributed, gloo)
+against one process with two devices, with a SIGKILL and resume. Apart from test_train.py so
+that the suite's two workers can run them beside its other training tests."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from test_train import DETERMINISTIC_COLUMNS, TINY, TINY_ARGS, rows
+
+from quadjax.policy.runtime import Policy
+
+
+def two_device_env() -> dict:
+    """This process's environment (the suite's XLA flags included: its optimisation level, which
+    also makes compiles fast) with two XLA CPU devices."""
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+    return {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+
+
+def test_two_cpu_devices_shard_envs_and_batch(tmp_path):
+    code = f"""
+import jax, numpy as np
+from quadjax.agents.config import load_preset
+from quadjax.agents.sac.trainer import make_trainer
+assert jax.device_count() == 2
+cfg = load_preset("paper_hover").with_overrides({TINY!r})
+tr = make_trainer(cfg)
+state = tr.init(jax.random.PRNGKey(0))
+for _ in range(2):
+    state, m = tr.chunk(state)
+assert state.local.buffer.data.obs.shape[0] == 2          # one buffer shard per device
+assert len(state.local.env_state.obs.sharding.device_set) == 2
+assert np.isfinite(float(m["q_loss"])) and int(m["first_bad_update"]) == -1
+shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["kernel"].addressable_shards]
+assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
+print("ok", int(state.replicated.updates))
+"""
+    out = subprocess.run([sys.executable, "-c", code], env=two_device_env(), capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "ok 60" in out.stdout
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
+    """The training command as processes 0 and 1 of one jax.distributed run (gloo on CPU)."""
+    coordinator = f"127.0.0.1:{_free_port()}"
+    # One CPU device each (the suite's XLA flags kept: a run compiled at another optimisation
+    # level would not be bit-identical to the one-process run).
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
+    return [subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", *args, "--coordinator",
+                              coordinator, "--num-processes", "2", "--process-id", str(i)], env=env,
+                             stdout=subprocess.DEVNULL, stderr=(log_dir / f"process{i}.log").open("w"))
+            for i in (1, 0)]
+
+
+def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigkill(tmp_path):
+    """jax.distributed data parallelism: two CPU processes train the same run as one process with
+    two devices; one process SIGKILLed mid-run, then both resumed, loses nothing."""
+    one = tmp_path / "one"
+    out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--run-dir", str(one),
+                          *TINY_ARGS], env=two_device_env(), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+
+    two = tmp_path / "two"
+    procs = _two_processes(["--run-dir", str(two), *TINY_ARGS], tmp_path)
+    try:
+        deadline = time.time() + 480
+        while time.time() < deadline and all(p.poll() is None for p in procs):
+            if (two / "metrics.csv").exists() and len(rows(two)) >= 2:
+                break
+            time.sleep(0.01)
+        assert all(p.poll() is None for p in procs), (tmp_path / "process0.log").read_text()[-3000:]
+        procs[0].send_signal(signal.SIGKILL)  # process 1 dies mid-run; process 0 is left waiting on it
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=30)
+    assert 2 <= len(rows(two)) < 4
+
+    procs = _two_processes(["--resume", str(two)], tmp_path)
+    try:
+        for p in procs:
+            assert p.wait(timeout=300) == 0, (tmp_path / "process0.log").read_text()[-3000:]
+    finally:
+        for p in procs:
+            p.kill()
+    got, want = rows(two), rows(one)
+    assert [r["chunk"] for r in got] == ["0", "1", "2", "3"]  # nothing lost, nothing duplicated
+    for g, w in zip(got, want, strict=True):
+        assert {k: g[k] for k in DETERMINISTIC_COLUMNS} == {k: w[k] for k in DETERMINISTIC_COLUMNS}
+    for a, b in zip(Policy.load(one / "policy.npz").weights, Policy.load(two / "policy.npz").weights, strict=True):
+        np.testing.assert_array_equal(a, b)
