@@ -8,10 +8,11 @@ Each seed is one `python -m quadjax.train` process (imports and compilation on t
 the preset with `--eval.stop-on-pass`: SAC stops at its first passing evaluation (128 SPEC hover
 starts, 40 s, no crash and worst-seed rmse <= 0.1 m), or at the preset's step budget, when the
 refinement through the simulator takes over and stops at its first passing evaluation. The
-clock is the process's wall time; the SPEC hover check of the policy to fly (100 seeds, through
-`quadjax.inference`, other starts than the training evaluations') runs after it, off the clock,
-and decides whether the seed passed (at the preset's `eval.pass_rmse`: 0.1 m, the hover check's, for
-paper_hover; 0.3 m for quick). "SAC alone" is the time at which SAC's own evaluation
+command ends with its own SPEC hover check of the policy to fly (100 seeds, through
+`quadjax.inference`, other starts than the training evaluations'; `hover_check.json`), which
+decides whether the seed passed (at the preset's `eval.pass_rmse`: 0.1 m, the hover check's, for
+paper_hover; 0.3 m for quick). The clock is the process's wall time less that check's; the whole
+command's time is given too. "SAC alone" is the time at which SAC's own evaluation
 passed, when it did. Median and worst over the seeds go to benchmarks/RESULTS.md (section
 train_speed) with the machine and its load.
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import statistics
 import subprocess
@@ -32,8 +34,6 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _report import machine_description, write_section  # noqa: E402
 
 from quadjax.agents.config import load_preset  # noqa: E402
-from quadjax.inference import Policy  # noqa: E402
-from quadjax.rollout.evaluation import hover_check  # noqa: E402
 
 
 def _sac_pass_time(run_dir: Path, pass_rmse: float) -> float | None:
@@ -53,10 +53,10 @@ def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
            "--run.seed", str(seed), "--eval.stop-on-pass", *extra]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    seconds = time.perf_counter() - t0
+    whole = time.perf_counter() - t0
     load = os.getloadavg()[0]
-    fly = run_dir / "refined_policy.npz" if (run_dir / "refined_policy.npz").exists() else run_dir / "best_policy.npz"
-    check = hover_check(Policy.load(fly), seeds=100, threshold=load_preset(preset).eval.pass_rmse)
+    check = json.loads((run_dir / "hover_check.json").read_text())  # the command's closing hover check
+    seconds = whole - check["seconds"]
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     refined = (run_dir / "refine.csv").exists()
@@ -64,10 +64,10 @@ def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
     if refined:
         with (run_dir / "refine.csv").open() as f:
             refine_steps = int(list(csv.DictReader(f))[-1]["iteration"])
-    return {"seed": seed, "seconds": seconds, "passed": check["passed"], "crashes": check["crashes"],
+    return {"seed": seed, "seconds": seconds, "whole_s": whole, "passed": check["passed"], "crashes": check["crashes"],
             "rmse_worst": check["rmse_worst"], "sac_updates": int(rows[-1]["updates"]),
             "sac_pass_s": _sac_pass_time(run_dir, load_preset(preset).eval.pass_rmse), "refine_steps": refine_steps,
-            "policy": fly.name, "load_1min": load}
+            "policy": check["policy"], "load_1min": load}
 
 
 def _summary(values: list[float | None], budget: str) -> str:
@@ -113,15 +113,16 @@ def main() -> None:
         f"n-step {config.sac.n_step}, critic LayerNorm {config.sac.critic_layer_norm}, initial alpha "
         f"{config.sac.init_alpha:g}; budget {budget}, then up to {config.refine.iterations} refinement steps)",
         "",
-        "| seed | cold start to a passing policy (s) | hover check of the policy to fly (100 seeds) "
-        "| SAC alone passed at (s) | SAC updates | refinement steps | load (1 min) |",
-        "|---|---|---|---|---|---|---|",
+        "| seed | cold start to a passing policy (s) | whole command, its hover check included (s) "
+        "| hover check of the policy to fly (100 seeds) | SAC alone passed at (s) | SAC updates | refinement steps "
+        "| load (1 min) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         check = f"{'pass' if r['passed'] else 'FAIL'}: {r['crashes']} crashes, worst {r['rmse_worst']:.3f} m"
         sac = f"{r['sac_pass_s']:.0f}" if r["sac_pass_s"] is not None else "never"
-        lines.append(f"| {r['seed']} | {r['seconds']:.0f} | {check} | {sac} | {r['sac_updates']} | {r['refine_steps']} "
-                     f"| {r['load_1min']:.1f} |")
+        lines.append(f"| {r['seed']} | {r['seconds']:.0f} | {r['whole_s']:.0f} | {check} | {sac} | {r['sac_updates']} "
+                     f"| {r['refine_steps']} | {r['load_1min']:.1f} |")
     lines += ["", f"Default pipeline: {sum(p is not None for p in pipeline)} of {len(pipeline)} seeds pass; "
               f"{_summary(pipeline, budget)}.",
               f"SAC alone: {sum(s is not None for s in sac_alone)} of {len(sac_alone)} seeds pass; "

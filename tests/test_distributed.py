@@ -60,8 +60,8 @@ def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
     # One CPU device each (the suite's XLA flags kept: a run compiled at another optimisation
     # level would not be bit-identical to the one-process run).
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
-    return [subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", *args, "--coordinator",
-                              coordinator, "--num-processes", "2", "--process-id", str(i)], env=env,
+    return [subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--no-check", *args,
+                              "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(i)], env=env,
                              stdout=subprocess.DEVNULL, stderr=(log_dir / f"process{i}.log").open("w"))
             for i in (1, 0)]
 
@@ -70,8 +70,8 @@ def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigki
     """jax.distributed data parallelism: two CPU processes train the same run as one process with
     two devices; one process SIGKILLed mid-run, then both resumed, loses nothing."""
     one = tmp_path / "one"
-    out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--run-dir", str(one),
-                          *TINY_ARGS], env=two_device_env(), capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--no-check", "--run-dir",
+                          str(one), *TINY_ARGS], env=two_device_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
 
     two = tmp_path / "two"

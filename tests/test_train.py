@@ -2,6 +2,7 @@
 devices and processes: test_distributed.py)."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -165,6 +166,27 @@ def test_saved_config_round_trips_through_the_cli(tmp_path, monkeypatch):
                                               "task.failed_rotors": (2, 4), "sac.grad_clip": 1.5})
 
 
+def test_the_command_checks_its_policy_on_other_starts(tmp_path):
+    """The command's last word on a hover run: the SPEC hover check of the policy to fly (here the
+    shipped paper_hover policy as a run's best), written to hover_check.json; none for a run
+    evaluated on other goals, or before there is a policy."""
+    from quadjax.cli.train import held_out_check
+
+    run = tmp_path / "run"
+    run.mkdir()
+    assert held_out_check(run) is None  # no config.json, no policy
+    tiny_config().save(run / "config.json")
+    assert held_out_check(run) is None  # no policy yet
+    (run / "best_policy.npz").write_bytes(Path("policies/paper_hover.npz").read_bytes())
+    line = held_out_check(run, seeds=2, duration_s=6.0)
+    record = json.loads((run / "hover_check.json").read_text())
+    assert record["policy"] == "best_policy.npz" and record["seeds"] == 2 and record["crashes"] == 0
+    assert record["passed"] == (record["rmse_worst"] <= 0.1) and record["threshold"] == 0.1
+    assert line.startswith("hover check of best_policy.npz (2 SPEC starts, 6 s") and "passes" in line
+    tiny_config(**{"eval.trajectory": "circle_xy"}).save(run / "config.json")
+    assert held_out_check(run) is None
+
+
 def test_cli_reports_unknown_preset_and_bad_values(capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err
@@ -229,8 +251,8 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
 
     killed = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--run-dir", str(killed),
-                             *TINY_ARGS], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--no-check", "--run-dir",
+                             str(killed), *TINY_ARGS], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.time() + 240
         while time.time() < deadline and proc.poll() is None:

@@ -20,7 +20,9 @@ training state), `policy.npz` (the exported policy, SPEC section 6, at the last 
 and `best_policy.npz` (the policy of the best evaluation so far) with its networks in
 `best_networks.msgpack` (a warm start for another run: `--run.init-from`), and with
 `refine.iterations > 0` `refined_policy.npz` (that policy refined through the simulator,
-`quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
+`quadjax.agents.refine`: the one to fly) with its log `refine.csv`; at the end the command
+flies the policy to fly on the SPEC hover check (hover runs; `hover_check.json`, `--no-check`
+to skip it), on other starts than the evaluations that chose it. A run killed at any
 moment resumes from its last checkpoint with `--resume`, with nothing lost or duplicated in
 `metrics.csv`.
 """
@@ -28,17 +30,20 @@ moment resumes from its last checkpoint with `--resume`, with nothing lost or du
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
 from pathlib import Path
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy
+from quadjax.rollout.evaluation import hover_check
 from quadjax.runs import distributed
 from quadjax.runs.checkpoint import CheckpointError
 from quadjax.runs.training import TrainingDiverged, train
 
-__all__ = ["build_parser", "load_start", "parse_config", "main", "summary"]
+__all__ = ["build_parser", "load_start", "parse_config", "main", "summary", "held_out_check"]
 
 PROG = "python -m quadjax.train"
 
@@ -57,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: on)")
+    parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
+                        help="after a run evaluated on the hover, fly its policy to fly through quadjax.inference "
+                             "on the SPEC hover check (100 seeds, 40 s: other starts than the run's evaluations "
+                             "chose it on) and write hover_check.json (default: on)")
     multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
                                       "same command with its own --process-id and the same --run-dir)")
     multi.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
@@ -110,16 +119,51 @@ def main(argv: list[str] | None = None) -> int:
     if (run_dir / "refined_policy.npz").exists():
         print(f"refined policy: {run_dir / 'refined_policy.npz'}")
     print(summary(run_dir))
+    if args.check:
+        report = held_out_check(run_dir)
+        if report:
+            print(report)
     return 0
+
+
+def _policy_to_fly(run_dir: Path) -> str | None:
+    """The file name of the run's policy to fly: refined, else best evaluated, else latest."""
+    names = [n for n in ("refined_policy.npz", "best_policy.npz", "policy.npz") if (run_dir / n).exists()]
+    return names[0] if names else None
+
+
+def held_out_check(run_dir: Path, seeds: int = 100, duration_s: float = 40.0) -> str | None:
+    """The SPEC hover check (`quadjax.rollout.evaluation.hover_check`: rotor 1 failed, `seeds`
+    SPEC starts, `duration_s` s) of the run's policy to fly, at the run's `eval.pass_rmse`,
+    written to `hover_check.json`: figures from other starts than the evaluations that chose the
+    policy. A line saying what it measured; None for a run not evaluated on the hover, or without
+    a policy yet."""
+    name = _policy_to_fly(run_dir)
+    if name is None or not (run_dir / "config.json").exists():
+        return None
+    config = TrainConfig.load(run_dir / "config.json")
+    if config.eval.trajectory != "hover":
+        return None
+    t0 = time.perf_counter()
+    check = hover_check(Policy.load(run_dir / name), seeds=seeds, threshold=config.eval.pass_rmse,
+                        duration_s=duration_s)
+    record = {"policy": name, "seeds": seeds, "duration_s": duration_s, "seconds": time.perf_counter() - t0,
+              **{k: check[k] for k in ("threshold", "crashes", "rmse_mean", "rmse_worst", "passed")}}
+    (run_dir / "hover_check.json").write_text(json.dumps(record, indent=2) + "\n")
+    verdict = "passes" if check["passed"] else "does NOT pass"
+    return (f"hover check of {name} ({seeds} SPEC starts, {duration_s:g} s, rotor 1 failed, through "
+            f"quadjax.inference): {check['crashes']} crashes, worst rmse {check['rmse_worst']:.3f} m, mean "
+            f"{check['rmse_mean']:.3f} m: {verdict} (no crash, worst <= {config.eval.pass_rmse:g} m); "
+            f"{run_dir / 'hover_check.json'}")
 
 
 def summary(run_dir: Path) -> str:
     """The policy to fly (refined, else best evaluated, else latest), its evaluation's figures
     and whether they pass, and the training curves' figure."""
-    names = [n for n in ("refined_policy.npz", "best_policy.npz", "policy.npz") if (run_dir / n).exists()]
-    if not names or not (run_dir / "config.json").exists():
+    name = _policy_to_fly(run_dir)
+    if name is None or not (run_dir / "config.json").exists():
         return f"no policy in {run_dir} yet"
-    config, name = TrainConfig.load(run_dir / "config.json"), names[0]
+    config = TrainConfig.load(run_dir / "config.json")
     meta = Policy.load(run_dir / name).metadata
     lines = [f"policy to fly: {run_dir / name}"]
     if "meta_eval_crashes" in meta:
