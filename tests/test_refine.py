@@ -210,10 +210,11 @@ def test_training_with_refinement_writes_the_refined_policy(tmp_path):
 def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
     """A non-finite actor only crashes, and the loss leaves crashed steps out (it can read 0):
     the run must still stop with an error, and export its best evaluation first."""
-    # The refinement of the test above (its sizes; the learning rate is a value of the programs,
-    # not a constant): its compiled programs are reused (JAX's persistent compilation cache).
+    # No fresh-failure flights (the preset flies 64): they play no part in the divergence (the first
+    # chunk's loss is finite either way, the actor is not, and later chunks' losses read 0), and
+    # they would triple the compile of this refiner.
     config = tiny_config(**{"refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5,
-                            "refine.transient_envs": 2, "refine.transient_horizon": 5, "refine.lr": 1e38})
+                            "refine.transient_envs": 0, "refine.lr": 1e38})
     trainer = make_trainer(config)
     # On the host, as `train` hands the refinement its best actor: the refiner's `init` and the
     # evaluation are then the programs the test above compiled (JAX's persistent compilation cache).
