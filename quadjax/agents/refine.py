@@ -111,8 +111,10 @@ class Refiner:
     """The jitted pieces of the refinement (see `make_refiner`), with the numeric settings they use."""
 
     init: Callable[[Any, jax.Array], RefineState]
-    programs: tuple[Callable, Callable, Callable]
+    jit_chunk: Callable[..., tuple[RefineState, dict]]
     """The jitted chunk, loss-and-gradient and loss terms, each taking the settings as its last argument."""
+    jit_loss_and_grad: Callable[..., tuple[jax.Array, Any]]
+    jit_loss_terms: Callable[..., dict]
     settings: RefineSettings
     """The numeric settings `chunk`, `loss_and_grad` and `loss_terms` use (`with_settings` for others)."""
 
@@ -121,13 +123,13 @@ class Refiner:
         return dataclasses.replace(self, settings=settings)
 
     def chunk(self, state: RefineState) -> tuple[RefineState, dict]:
-        return self.programs[0](state, self.settings)
+        return self.jit_chunk(state, self.settings)
 
     def loss_and_grad(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> tuple[jax.Array, Any]:
-        return self.programs[1](actor_params, env_state, _default_key(key), self.settings)
+        return self.jit_loss_and_grad(actor_params, env_state, _default_key(key), self.settings)
 
     def loss_terms(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> dict:
-        return self.programs[2](actor_params, env_state, _default_key(key), self.settings)
+        return self.jit_loss_terms(actor_params, env_state, _default_key(key), self.settings)
 
 
 def _default_key(key: jax.Array | None) -> jax.Array:
@@ -217,8 +219,8 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, key, s)
         return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}
 
-    return Refiner(init=jax.jit(init),
-                   programs=(jax.jit(chunk, donate_argnums=0), jax.jit(loss_and_grad), jax.jit(loss_terms)),
+    return Refiner(init=jax.jit(init), jit_chunk=jax.jit(chunk, donate_argnums=0),
+                   jit_loss_and_grad=jax.jit(loss_and_grad), jit_loss_terms=jax.jit(loss_terms),
                    settings=RefineSettings.of(config))
 
 
