@@ -16,6 +16,7 @@ import pytest
 from quadjax.agents.config import TrainConfig, list_presets, load_preset
 from quadjax.cli.train import main
 from quadjax.policy.runtime import Policy
+from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint
 from quadjax.runs.training import TrainingDiverged, train
 
@@ -407,3 +408,26 @@ def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     np.testing.assert_array_equal(exported.weights[0], np.asarray(actor["params"]["Dense_0"]["kernel"]))
     assert exported.metadata["meta_seed"] == int(best["seed"])
     assert jax.tree_util.tree_leaves(state.replicated.actor)[0].shape[0] == 2  # one learner per member
+
+
+def test_background_writer_runs_one_job_at_a_time_and_raises_a_failed_one():
+    """The training loop's file writes: in order, the next waits for the last, none fails silently."""
+    done = []
+    with BackgroundWriter() as writer:
+        writer.submit(lambda: (time.sleep(0.2), done.append(1)))
+        writer.submit(done.append, 2)  # starts only once the first is done
+    assert done == [1, 2]  # leaving the block waited for the last job
+    writer = BackgroundWriter()
+    writer.submit(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        writer.submit(done.append, 3)  # the failed job's error comes out, and the next job does not run
+    writer.close()
+    assert done == [1, 2]
+
+
+def test_host_snapshot_owns_its_arrays():
+    """A checkpoint written in the background reads copies, not buffers the next chunk overwrites."""
+    source = {"buffer": np.zeros(4, np.float32), "count": np.asarray(3)}
+    snapshot = host_snapshot(source)
+    source["buffer"][0] = 1.0
+    assert snapshot["buffer"][0] == 0.0 and not np.shares_memory(snapshot["buffer"], source["buffer"])

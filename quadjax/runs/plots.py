@@ -6,7 +6,7 @@ import csv
 import math
 from pathlib import Path
 
-__all__ = ["plot_training_curves", "PANELS"]
+__all__ = ["plot_training_curves", "plot_rows", "PANELS"]
 
 PANELS = {
     "episode_return": "episode reward",
@@ -34,12 +34,21 @@ def plot_training_curves(csv_path: str | Path, png_path: str | Path) -> Path:
 
     Uses a bare matplotlib Figure (no pyplot), so it never switches the
     backend of a notebook that is showing figures inline."""
-    from matplotlib.figure import Figure
-
     with Path(csv_path).open() as f:
         reader = csv.DictReader(f)
         rows = list(reader)
         columns = list(reader.fieldnames or [])
+    return plot_rows(rows, png_path, columns)
+
+
+def plot_rows(rows: list[dict], png_path: str | Path, columns: list[str] | None = None) -> Path:
+    """`plot_training_curves` of log rows already in memory (values as numbers or CSV strings);
+    `columns` orders the reward terms (default: the keys of `rows` as they first appear). Safe in
+    a background thread: it touches no pyplot state."""
+    from matplotlib.figure import Figure
+
+    if columns is None:
+        columns = list(dict.fromkeys(key for row in rows for key in row))
     fig = Figure(figsize=(15, 10), layout="constrained")
     axes = list(fig.subplots(3, 3).ravel())
     for ax, (key, title) in zip(axes, PANELS.items()):

@@ -16,7 +16,9 @@ another run: `run.init_from`), and with `refine.iterations > 0`
 `refined_policy.npz` (that policy refined through the simulator,
 `quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
 moment resumes from its last checkpoint (`train(run_dir=..., resume=True)`, or
-`--resume`), with nothing lost or duplicated in `metrics.csv`.
+`--resume`), with nothing lost or duplicated in `metrics.csv`. The checkpoint's files are written by a background thread
+(`quadjax.runs.background`) while the next chunk runs; the run waits for them before it
+refines or returns, also after an error or an interrupt.
 """
 
 from __future__ import annotations
@@ -38,8 +40,9 @@ from quadjax.agents.refine import trainer_refiner
 from quadjax.agents.sac.trainer import Trainer, all_finite, describe_throughput, make_trainer
 from quadjax.policy.export import export_policy
 from quadjax.runs import distributed
+from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
-from quadjax.runs.plots import plot_training_curves
+from quadjax.runs.plots import plot_rows
 
 __all__ = ["train", "refine_run", "passes", "TrainingDiverged"]
 
@@ -215,7 +218,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     if run_dir is None and distributed.process_count() > 1:
         raise ValueError("a multi-process run needs its run directory (--run-dir), the same in every process")
     run_dir = Path(run_dir) if run_dir is not None else _run_dir(config)
-    ckpt_path, csv_path, policy_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv", run_dir / "policy.npz"
+    ckpt_path, csv_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv"
     best_path = run_dir / "best_policy.npz"
 
     state = trainer.init(trainer.initial_key())
@@ -263,6 +266,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     run_chunk = trainer.chunk
     if distributed.process_count() > 1 and not sac_done:  # compiled before the processes meet (see distributed)
         run_chunk = trainer.chunk.lower(state).compile()
+    writer = BackgroundWriter()  # checkpoints, the latest policy and the curves, written beside the next chunk
     try:
         for chunk in range(start_chunk, start_chunk if sac_done else end_chunk):
             distributed.barrier("chunk")
@@ -304,6 +308,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             last = last or sac_done
             if main:
                 _append_row(csv_path, row)
+                rows.append(row)
             if tb is not None:
                 for key, value in row.items():
                     if key != "chunk" and value is not None and math.isfinite(float(value)):
@@ -315,16 +320,12 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             if (chunk + 1) % config.run.checkpoint_every == 0 or last or chunk + 1 == end_chunk:
                 host = distributed.host_copy(state)  # every process takes part in gathering the shards
                 if main:
-                    save_checkpoint(ckpt_path, host, chunk + 1)
-                    counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
-                    latest = _member_view(trainer, host, latest_member)  # a population's latest evaluated member
-                    _export(trainer, latest, policy_path, counts)
-                    if config.run.policy_snapshots:
-                        _export(trainer, latest, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
-                    plot_training_curves(csv_path, run_dir / "training_curves.png")
+                    writer.submit(_save_run_files, trainer, run_dir, host_snapshot(host), chunk + 1, latest_member,
+                                  list(rows))
                 del host
             if sac_done:
                 break
+        writer.close()  # the run's files are whole before the refinement starts
         if bar is not None:
             bar.close()
             bar = None
@@ -341,11 +342,26 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
         print(f"\ninterrupted; resume with: python -m quadjax.train --resume {run_dir}", file=sys.stderr)
         raise
     finally:
+        writer.close()  # also on an error or an interrupt: the last checkpoint is written whole
         if bar is not None:
             bar.close()
         if tb is not None:
             tb.close()
     return run_dir
+
+
+def _save_run_files(trainer, run_dir: Path, host: Any, next_chunk: int, latest_member: int,
+                    rows: list[dict]) -> None:
+    """A checkpoint's files (in `BackgroundWriter`'s thread): `checkpoint.msgpack` of the host
+    state `host`, the latest evaluated member's `policy.npz` (and snapshot), and the curves of `rows`."""
+    save_checkpoint(run_dir / "checkpoint.msgpack", host, next_chunk)
+    rep = trainer.member(host.replicated, 0)
+    counts = {"env_steps": int(rep.env_steps), "updates": int(rep.updates)}
+    latest = _member_view(trainer, host, latest_member)  # a population's latest evaluated member
+    _export(trainer, latest, run_dir / "policy.npz", counts)
+    if trainer.config.run.policy_snapshots:
+        _export(trainer, latest, run_dir / "policies" / f"{counts['env_steps']:08d}.npz", counts)
+    plot_rows(rows, run_dir / "training_curves.png")
 
 
 def _best_actor(run_dir: Path, trainer, state) -> Any:
