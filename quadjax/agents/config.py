@@ -93,8 +93,8 @@ class RunConfig:
     num_seeds: int = 1
     """Seeds trained together in one program (a population, vmapped): member i is seeded with
     seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
-    worst-seed rmse). Every member costs a full run's compute; on hardware with room to spare (a GPU) they
-    run side by side in the same program (not measured in this project yet)."""
+    worst-seed rmse). Every member costs a full run's compute; on hardware with room to
+    spare (a GPU) they run side by side in the same program (not measured here yet)."""
 
     @property
     def num_chunks(self) -> int:

@@ -63,9 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: on)")
     parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
-                        help="after a run evaluated on the hover, fly its policy to fly through quadjax.inference "
-                             "on the SPEC hover check (100 seeds, 40 s: other starts than the run's evaluations "
-                             "chose it on) and write hover_check.json (default: on)")
+                        help="at the end of a run evaluated on the hover, fly the policy it prints through "
+                             "quadjax.inference on the SPEC hover check (100 seeds, 40 s; other starts than the "
+                             "evaluations that chose it) and write hover_check.json (default: on)")
     multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
                                       "same command with its own --process-id and the same --run-dir)")
     multi.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
