@@ -2,6 +2,7 @@
 against one process with two devices, with a SIGKILL and resume. Apart from test_train.py so
 that the suite's two workers can run them beside its other training tests."""
 
+import json
 import os
 import signal
 import subprocess
@@ -9,10 +10,13 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
+import pytest
 from test_train import DETERMINISTIC_COLUMNS, TINY, TINY_ARGS, rows
 
 from quadjax.policy.runtime import Policy
+from quadjax.runs.distributed import use_cpu_devices
 
 
 def two_device_env() -> dict:
@@ -69,10 +73,12 @@ def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
 def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigkill(tmp_path):
     """jax.distributed data parallelism: two CPU processes train the same run as one process with
     two devices; one process SIGKILLed mid-run, then both resumed, loses nothing."""
-    one = tmp_path / "one"
+    one = tmp_path / "one"  # two devices through the command's own option (run.cpu_devices), kept in config.json
     out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--no-check", "--run-dir",
-                          str(one), *TINY_ARGS], env=two_device_env(), capture_output=True, text=True, timeout=300)
+                          str(one), *TINY_ARGS, "--run.cpu-devices", "2"], env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                         capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads((one / "config.json").read_text())["run"]["cpu_devices"] == 2
 
     two = tmp_path / "two"
     procs = _two_processes(["--run-dir", str(two), *TINY_ARGS], tmp_path)
@@ -103,3 +109,12 @@ def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigki
         assert {k: g[k] for k in DETERMINISTIC_COLUMNS} == {k: w[k] for k in DETERMINISTIC_COLUMNS}
     for a, b in zip(Policy.load(one / "policy.npz").weights, Policy.load(two / "policy.npz").weights, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_cpu_devices_must_be_set_before_jax_starts():
+    """run.cpu_devices splits the CPU only before JAX starts its backends; later it names the problem."""
+    count = len(jax.devices("cpu"))  # this test process's JAX has started
+    use_cpu_devices(count)  # what it has already: nothing to do
+    use_cpu_devices(1)  # 1 leaves JAX's own choice alone
+    with pytest.raises(ValueError, match=rf"run.cpu_devices = {count + 1}: JAX has already started"):
+        use_cpu_devices(count + 1)

@@ -95,6 +95,13 @@ class RunConfig:
     seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
     worst-seed rmse). Every member costs a full run's compute; on hardware with room to
     spare (a GPU) they run side by side in the same program (not measured here yet)."""
+    cpu_devices: int = 1
+    """XLA CPU devices the command splits the machine into (`jax_num_cpu_devices`), for the
+    trainer's data parallelism: the envs, replay buffer and batch are shared out between them
+    and the gradients averaged (sac.num_envs and sac.batch_size must divide evenly). Only the
+    CPU is split (a GPU run ignores it); set by `python -m quadjax.train` before JAX starts,
+    and kept in config.json so that `--resume` splits it the same way. Measured on a 2-core
+    CPU: benchmarks/RESULTS.md, train_speed_two_devices."""
 
     @property
     def num_chunks(self) -> int:
@@ -108,7 +115,7 @@ class RunConfig:
         need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "seed", "must be an integer")
         need(self.init_from is None or isinstance(self.init_from, str), "init_from", "must be a path or None")
         need.ints(("total_steps", "chunk_steps", "checkpoint_every"), 1)
-        need.ints(("num_seeds",), 1)
+        need.ints(("num_seeds", "cpu_devices"), 1)
         need(self.num_seeds == 1 or self.init_from is None, "init_from",
              "cannot warm-start a population (run.num_seeds > 1): train one seed from it")
         for f in ("tensorboard", "policy_snapshots"):

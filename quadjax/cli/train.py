@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
         config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        distributed.use_cpu_devices(config.run.cpu_devices)  # before JAX starts; a resumed run's own
         if args.num_processes > 1 or args.coordinator:
             if not args.coordinator:
                 raise ValueError("--num-processes > 1 needs --coordinator HOST:PORT (process 0's address)")

@@ -22,9 +22,10 @@ from typing import Any
 import jax
 import numpy as np
 from jax._src import distributed as _jax_distributed  # the coordination service's client (barriers)
+from jax._src import xla_bridge as _xla_bridge  # whether JAX has started its backends (no public API says)
 from jax.experimental import multihost_utils
 
-__all__ = ["initialize", "is_main", "process_count", "barrier", "host_copy", "to_devices", "agree",
+__all__ = ["initialize", "use_cpu_devices", "is_main", "process_count", "barrier", "host_copy", "to_devices", "agree",
            "BARRIER_TIMEOUT_S"]
 
 BARRIER_TIMEOUT_S = 1800
@@ -45,6 +46,22 @@ def initialize(coordinator: str, num_processes: int, process_id: int) -> None:
         raise ValueError(f"--coordinator must be HOST:PORT (process 0's address), got {coordinator!r}")
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
+
+
+def use_cpu_devices(count: int) -> None:
+    """Split this process's CPU into `count` XLA devices (`jax_num_cpu_devices`: the trainer
+    then shards its envs and batch across them). JAX reads it when it starts its backends, so
+    call this first; 1 leaves JAX's own choice (XLA_FLAGS's
+    `--xla_force_host_platform_device_count`, say) alone. ValueError once JAX has started."""
+    if count == 1:
+        return
+    if _xla_bridge.backends_are_initialized():
+        if len(jax.devices("cpu")) == count:
+            return
+        raise ValueError(f"run.cpu_devices = {count}: JAX has already started with {len(jax.devices('cpu'))} CPU "
+                         f"device(s) in this process; set it before any JAX computation "
+                         f"(jax.config.update('jax_num_cpu_devices', {count})), or run python -m quadjax.train")
+    jax.config.update("jax_num_cpu_devices", count)
 
 
 def process_count() -> int:
