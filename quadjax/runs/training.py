@@ -385,7 +385,6 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
     config = trainer.config
     iterations = config.refine.iterations if iterations is None else iterations
-    refiner = trainer_refiner(trainer)
     eval_key = jax.random.PRNGKey(config.run.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
 
@@ -400,11 +399,13 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
     best_params, rows = actor_params, [best]
-    state = refiner.init(actor_params, jax.random.PRNGKey(config.run.seed + 3_000_017))
     n_chunks = math.ceil(iterations / config.refine.chunk)
     _write_rows(csv_path, rows, ["iteration", "wall_time_s"])
     if config.eval.stop_on_pass and passes(best, config):
-        n_chunks = 0  # the starting policy passes already
+        n_chunks = 0  # the starting policy passes already: nothing to refine, nothing to compile
+    if n_chunks:
+        refiner = trainer_refiner(trainer)
+        state = refiner.init(actor_params, jax.random.PRNGKey(config.run.seed + 3_000_017))
     bar = None
     if progress:
         bar = tqdm(total=n_chunks * config.refine.chunk, unit="it", dynamic_ncols=True,
@@ -444,6 +445,6 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
               f"({best['eval_crashes']:g} of {config.eval.envs}, iteration {best['iteration']})", file=sys.stderr)
     export(out, best, best_params)
-    export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor))
+    export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor if n_chunks else actor_params))
     return out
 
