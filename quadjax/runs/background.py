@@ -1,7 +1,6 @@
 """A training run's slow file writes (checkpoint, latest policy, training curves) moved off the
 critical path: one background thread writes them while the next jitted chunk runs, on the
-core the chunk leaves idle. (Compiling the evaluator in a thread beside the first chunk was
-tried and gained nothing: tracing holds the GIL.)
+core the chunk leaves idle.
 
 The training loop itself stays sequential and deterministic: what is written, and when a run
 stops, is exactly what the synchronous loop did; only the wall time changes."""
