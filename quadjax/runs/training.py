@@ -16,9 +16,9 @@ another run: `run.init_from`), and with `refine.iterations > 0`
 `refined_policy.npz` (that policy refined through the simulator,
 `quadjax.agents.refine`: the one to fly) with its log `refine.csv`. A run killed at any
 moment resumes from its last checkpoint (`train(run_dir=..., resume=True)`, or
-`--resume`), with nothing lost or duplicated in `metrics.csv`. The checkpoint's files are written by a background thread
-(`quadjax.runs.background`) while the next chunk runs; the run waits for them before it
-refines or returns, also after an error or an interrupt.
+`--resume`), with nothing lost or duplicated in `metrics.csv`. A checkpoint's files are
+written by a background thread (`quadjax.runs.background`) while the next chunk runs; the
+run waits for them before it refines or returns, also after an error or an interrupt.
 """
 
 from __future__ import annotations
