@@ -8,17 +8,32 @@ cannot parse exits with status 2 and the reason, as argparse does."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import inspect
 import re
-from collections.abc import Sequence
-from typing import TypeVar
+from collections.abc import Mapping, Sequence
+from typing import Any, TypeVar
 
 import tyro
+import tyro._docstrings
 
 from quadjax.agents.config import TrainConfig
 
-__all__ = ["description", "parse", "describe", "parse_config"]
+__all__ = ["description", "parse", "describe", "parse_config", "parse_options"]
 
 T = TypeVar("T")
+
+
+def _attribute_docstrings(obj: object, _parse=tyro._docstrings.parse_docstring_from_object) -> dict[str, str]:
+    """tyro's field help with each docstring's lines joined into paragraphs first (blank lines
+    and list items kept). tyro 1.0 joins a field docstring's lines only where a line starts
+    with a letter, and docstring_parser hands it the continuation lines still indented:
+    without this every wrapped field help keeps its source line breaks in `--help`."""
+    return {name: re.sub(r"(?<!\n)\n(?!\n|[-*] |\d+\. )", " ", inspect.cleandoc(text))
+            for name, text in _parse(obj).items()}
+
+
+tyro._docstrings.parse_docstring_from_object = _attribute_docstrings
 
 
 def description(doc: str) -> str:
@@ -46,9 +61,30 @@ def describe(parser: argparse.ArgumentParser, summary: str) -> str:
             f"shown are its values): tuples as separate words, booleans as --x / --no-x.")
 
 
-def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str) -> TrainConfig:
+def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str,
+                 groups: Sequence[str] | None = None) -> TrainConfig:
     """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated.
-    A flag tyro cannot read ends the command with status 2 (tyro's own message); a value
-    that fails `validate` raises ValueError naming the field."""
-    config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
-    return config.validate()
+    `groups` limits the options (and `--help`) to those concerns of the config ("task",
+    "refine"), for a command that uses only them; None offers every field. A flag tyro
+    cannot read ends the command with status 2 (tyro's own message); a value that fails
+    `validate` raises ValueError naming the field."""
+    if groups is None:
+        config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
+        return config.validate()
+    return parse_options(default, rest, prog, description, groups)[0]
+
+
+def parse_options(default: TrainConfig, rest: list[str], prog: str, description: str, groups: Sequence[str],
+                  extra: Mapping[str, Any] | None = None) -> tuple[TrainConfig, dict[str, Any]]:
+    """(`default` with `rest`'s overrides of the config groups in `groups`, validated; the
+    parsed `extra` options). `extra` maps an option group's name to its default dataclass
+    (`{"distill": DistillConfig()}`, read as `--distill.FIELD`); the groups not named keep
+    `default`'s values and are not offered."""
+    extra = dict(extra or {})
+    values = {**extra, **{group: getattr(default, group) for group in groups}}
+    options = dataclasses.make_dataclass(
+        "Options", [(name, type(value), dataclasses.field(default=value)) for name, value in values.items()],
+        frozen=True)
+    parsed = tyro.cli(options, default=options(**values), args=rest, prog=prog, description=description)
+    config = default.replace(**{group: getattr(parsed, group) for group in groups}).validate()
+    return config, {name: getattr(parsed, name) for name in extra}

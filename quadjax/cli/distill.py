@@ -6,52 +6,45 @@
 
 (also `python -m quadjax.cli.distill`). The preset defines the task the student flies (its
 failed rotors, goals, wind, starts and vehicles) and the student's observation scaling; its
-fields can be overridden as in `python -m quadjax.train` (`--task.wind-range 0 2`), the
-distillation's own settings as `--distill.FIELD`. The teacher is an exported rotor-1 policy
-or, with `--teacher baseline`, the relaxed-hover LQR (`quadjax.baseline`) designed for rotor
-1. The distillation (`quadjax.agents.distill`) logs to distill.csv; the student is evaluated
-as the trainer evaluates its actors (`quadjax.agents.sac.trainer.make_evaluator`) and
-exported, with that evaluation in its metadata, as distilled_policy.npz in `--out`.
+task, vehicle and eval fields can be overridden as in `python -m quadjax.train`
+(`--task.wind-range 0 2`), the distillation's own settings as `--distill.FIELD`. The
+teacher is an exported rotor-1 policy or, with `--teacher baseline`, the relaxed-hover LQR
+(`quadjax.baseline`) designed for rotor 1. The distillation (`quadjax.agents.distill`) logs
+to distill.csv; the student is evaluated as the trainer evaluates its actors
+(`quadjax.agents.sac.trainer.make_evaluator`) and exported, with that evaluation in its
+metadata, as distilled_policy.npz in `--out`.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import math
 import sys
 import time
 from pathlib import Path
-from typing import Annotated
 
 import jax
-import tyro
 
-from quadjax.agents.config import TrainConfig, load_preset
+from quadjax.agents.config import load_preset
 from quadjax.agents.distill import DistillConfig, make_distiller
 from quadjax.agents.refine import policy_action_fn
 from quadjax.agents.sac.trainer import make_evaluator
 from quadjax.baseline import BaselineConfig, BaselineController
-from quadjax.cli._tyro import describe
+from quadjax.cli._tyro import describe, parse_options
 from quadjax.policy.export import export_policy
 from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.sim.params import make_params
 from quadjax.task.env import QuadrotorEnv, observation_normalization
 
-__all__ = ["DistillCommand", "build_parser", "main"]
+__all__ = ["GROUPS", "build_parser", "main"]
 
 PROG = "python -m quadjax distill"
 
 
-@dataclasses.dataclass(frozen=True)
-class DistillCommand:
-    """The distillation's settings and the task's config (its fields without a prefix)."""
-
-    distill: DistillConfig = dataclasses.field(default_factory=DistillConfig)
-    """The distillation (`quadjax.agents.distill.DistillConfig`)."""
-    config: Annotated[TrainConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=TrainConfig)
-    """The task: the preset's config (its sac.actor_hidden is replaced by distill.student_hidden)."""
+GROUPS = ("task", "vehicle", "eval")
+"""The preset's concerns the command line offers: what the student flies and how it is evaluated
+(its observation scaling stays the preset's; its widths are distill.student_hidden)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,10 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         missing = [f"--{name}" for name in ("teacher", "preset", "out") if getattr(args, name) is None]
         if missing and not wants_help:
             raise ValueError(f"{', '.join(missing)} required")
-        task = load_preset(args.preset or "any_rotor_hover")
-        command = tyro.cli(DistillCommand, default=DistillCommand(config=task), args=rest, prog=PROG,
-                           description=describe(parser, __doc__.split("\n\n")[0]))
-        config, task = command.distill, command.config.validate()
+        task, options = parse_options(load_preset(args.preset or "any_rotor_hover"), rest, PROG,
+                                      describe(parser, __doc__.split("\n\n")[0]), GROUPS,
+                                      {"distill": DistillConfig()})
+        config = options["distill"]
         widths = config.student_hidden
         params = make_params(task.vehicle.preset)
         env = QuadrotorEnv(task.task, params, randomize_params=task.vehicle.randomizer())

@@ -7,8 +7,10 @@
 (also `python -m quadjax.cli.refine`). The starting policy is a training run directory
 (its best evaluated actor, else its policy.npz, on the run's own config), an exported
 policy (.npz, on the preset that trained it, from its metadata, or `--preset`), or a
-checkpoint or networks file (.msgpack, with `--preset`). Every field of that config can
-be overridden as in `python -m quadjax.train` (`--refine.lr 3e-5 --refine.huber 0.1`).
+checkpoint or networks file (.msgpack, with `--preset`). The fields of that config that
+refinement reads (run, task, vehicle, refine, eval) can be overridden as in `python -m
+quadjax.train` (`--refine.lr 3e-5 --refine.huber 0.1`); the SAC fields come with the
+starting policy (its widths) or its config (the observation scaling it was trained with).
 The refinement (`quadjax.agents.refine`, run by `quadjax.runs.training.refine_run`)
 writes refine.csv, refined_policy.npz (its best evaluation, the starting policy included)
 and refine_last_policy.npz (the last iterate) to `--out`: by default the run directory,
@@ -39,6 +41,8 @@ from quadjax.runs.training import TrainingDiverged, refine_run
 __all__ = ["build_parser", "main"]
 
 PROG = "python -m quadjax refine"
+GROUPS = ("run", "task", "vehicle", "refine", "eval")
+"""The config's concerns refinement reads, and so the ones its command line offers."""
 
 
 def _start(args: argparse.Namespace) -> tuple[TrainConfig, Any, str]:
@@ -99,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             config = config.replace(**{"sac.actor_hidden": widths})
         # Asked to refine, it refines all its iterations (--eval.stop-on-pass stops at the first pass).
         config = config.replace(**{"eval.stop_on_pass": False})
-        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0]), GROUPS)
         iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
         if iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {iterations}")
