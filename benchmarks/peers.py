@@ -231,7 +231,7 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
     epochs = 10**6
     prefill = -(-s["min_replay_size"] // s["num_envs"]) * s["num_envs"]
     num_timesteps = prefill + epochs * s["epoch_steps"] * s["num_envs"]
-    seen: dict = {"epochs": [], "t": time.perf_counter()}
+    seen: dict = {"epochs": [], "t": time.perf_counter(), "metrics": {}}
     original = acting.Evaluator.run_evaluation
 
     def run_evaluation(self, policy_params, training_metrics, aggregate_episodes=True):
@@ -242,6 +242,9 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
         if not training_metrics:  # the evaluation before training
             return out
         seen["epochs"].append(time.perf_counter() - seen["t"])
+        seen["metrics"] = {k: float(v) for k, v in {**training_metrics, **out}.items()
+                           if k in ("training/critic_loss", "training/actor_loss", "training/alpha",
+                                    "eval/episode_reward")}
         steps = prefill + len(seen["epochs"]) * s["epoch_steps"] * s["num_envs"]
         updates = len(seen["epochs"]) * s["epoch_steps"] * s["grad_updates_per_step"]
         if clock.due():
@@ -279,7 +282,8 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
     per_epoch = sum(steady) / max(len(steady), 1)
     clock.finish(settings={k: (list(v) if isinstance(v, tuple) else v) for k, v in s.items()},
                  env_steps_s=s["epoch_steps"] * s["num_envs"] / per_epoch,
-                 updates_s=s["epoch_steps"] * s["grad_updates_per_step"] / per_epoch)
+                 updates_s=s["epoch_steps"] * s["grad_updates_per_step"] / per_epoch,
+                 brax_metrics=seen["metrics"])
 
 
 def _run_sb3(spec: dict, clock: _Clock, use_sbx: bool) -> None:

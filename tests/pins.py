@@ -2,7 +2,8 @@
 
 `python tests/pins.py` recomputes them under the tests' XLA settings and rewrites
 tests/data/pins.json (`--default-xla`: under JAX's defaults, as a user's command runs);
-tests/test_pins.py recomputes the quick ones and compares. The figures are
+tests/test_pins.py recomputes the hover checks and compares, tests/test_refine.py the short
+run (whose files its refinement test reads too: one training run for both). The figures are
 floats printed by repr, so "equal" means the same bits on this CPU."""
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ SHORT_RUN = {
     "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 4,
     "refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
     "refine.transient_horizon": 5,
+    # Every evaluated iterate also written to refine_policies/ (tests/test_refine.py reads them from
+    # this run); no figure depends on it.
+    "refine.keep_evaluated": True,
     # The SAC recipe these figures were pinned with (one-step returns, plain critics, alpha from 0.1),
     # which the paper_hover preset has since left: the pin keeps proving that computation unchanged.
     "sac.n_step": 1, "sac.critic_layer_norm": False, "sac.init_alpha": 0.1, "eval.stop_on_pass": False,
@@ -43,14 +47,15 @@ def _is_timing(column: str) -> bool:
     return "per_s" in column or "time" in column or "seconds" in column
 
 
-def short_run() -> dict:
-    """The metrics and refinement rows of the short run (timings left out)."""
+def short_run(run_dir: Path | None = None) -> dict:
+    """The metrics and refinement rows of the short run (timings left out), trained into
+    `run_dir` (kept, for a test to read the run's files) or a temporary directory."""
     from quadjax.agents.config import load_preset
     from quadjax.runs.training import train
 
     config = load_preset("paper_hover").with_overrides(SHORT_RUN)
     with tempfile.TemporaryDirectory() as tmp:
-        run = train(config, run_dir=Path(tmp) / "run", progress=False)
+        run = train(config, run_dir=run_dir or Path(tmp) / "run", progress=False)
         return {"metrics": _rows(run / "metrics.csv"), "refine": _rows(run / "refine.csv")}
 
 

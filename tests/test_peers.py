@@ -1,6 +1,8 @@
 """Plumbing of benchmarks/peers.py with a tiny budget: each trainer's process starts, trains,
 exports its actor into a quadjax.inference.Policy, runs the hover check and reports; the
-throughput table and the report render. The figures mean nothing at this size."""
+throughput table and the report render. The figures mean nothing at this size. The Brax run
+is also the suite's test that Brax's SAC trains on the env through quadjax's training
+wrapper (finite losses, and its exported actor acts as Brax's own policy)."""
 
 from __future__ import annotations
 
@@ -52,6 +54,11 @@ def test_trainer_plumbing(peers, name, tmp_path):
         pytest.importorskip("stable_baselines3")
         pytest.importorskip("torch")
     result = _run(peers, name, tmp_path)
+    if name == "brax":  # Brax's own SAC trained on the env (with quadjax's training wrapper): its last figures
+        brax = result["final"]["brax_metrics"]
+        assert set(brax) == {"training/critic_loss", "training/actor_loss", "training/alpha", "eval/episode_reward"}
+        assert all(math.isfinite(v) for v in brax.values()), brax
+        assert brax["eval/episode_reward"] < 0, "every reward is negative"
     text = peers._report(_args(), [result], None, (0.0,), (0.0,), 1.0)
     assert peers.LABELS[name] in text and "Plumbing run" in text
 

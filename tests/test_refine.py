@@ -1,11 +1,13 @@
 """Refinement through the differentiable simulator (quadjax.agents.refine)."""
 
 import csv
+import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pins
 import pytest
 from test_train import tiny_config
 
@@ -15,7 +17,7 @@ from quadjax.agents.sac.trainer import make_trainer
 from quadjax.cli.refine import main
 from quadjax.policy.networks import deterministic_action
 from quadjax.policy.runtime import Policy
-from quadjax.runs.training import TrainingDiverged, _is_better, refine_run, train
+from quadjax.runs.training import TrainingDiverged, _is_better, refine_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "policies" / "paper_hover.npz"
@@ -179,11 +181,12 @@ def test_refine_clip_gradient_changes_the_gradient_not_the_flights(hover):
     assert difference > 1e-3 * sum(float(jnp.sum(jnp.abs(g))) for g in jax.tree.leaves(grads))
 
 
-def test_training_with_refinement_writes_the_refined_policy(tmp_path):
-    config = tiny_config(**{"run.total_steps": 40, "refine.iterations": 4, "refine.chunk": 2, "refine.eval_every": 1,
-                            "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
-                            "refine.transient_horizon": 5, "refine.keep_evaluated": True})
-    run = train(config, run_dir=tmp_path / "run", progress=False)
+def test_training_with_refinement_writes_the_refined_policy_and_the_pinned_rows(tmp_path):
+    """The short run of tests/pins.py (SAC, then 4 refinement iterations with fresh-failure
+    flights, every evaluated iterate kept): its metrics and refinement rows are the pinned ones
+    bit for bit, and the refinement wrote its best, its last and its evaluated policies."""
+    run = tmp_path / "run"
+    assert pins.short_run(run) == json.loads(pins.PINS.read_text())["short_run"]
     with (run / "refine.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [0, 2, 4]
