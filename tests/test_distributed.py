@@ -19,19 +19,21 @@ from quadjax.policy.runtime import Policy
 from quadjax.runs.distributed import use_cpu_devices
 
 
-def two_device_env() -> dict:
-    """This process's environment (the suite's XLA flags included: its optimisation level, which
-    also makes compiles fast) with two XLA CPU devices."""
-    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
-    return {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
-
-
-def test_two_cpu_devices_shard_envs_and_batch(tmp_path):
+@pytest.fixture(scope="module")
+def one_process(tmp_path_factory) -> tuple[Path, str]:
+    """(run directory, stdout) of one process with two CPU devices: the training command with
+    `--run.cpu-devices 2` (the two-process run's reference), then, in the same process, a
+    look inside the sharded trainer state. One process for both: each costs an import and
+    a trainer's compile."""
+    root = tmp_path_factory.mktemp("one_process")
+    run = root / "one"
     code = f"""
 import jax, numpy as np
+from quadjax.cli.train import main
+assert main({["--no-progress", "--no-check", "--run-dir", str(run), *TINY_ARGS, "--run.cpu-devices", "2"]!r}) == 0
+assert jax.device_count() == 2                            # the option split the CPU before JAX started
 from quadjax.agents.config import load_preset
 from quadjax.agents.sac.trainer import make_trainer
-assert jax.device_count() == 2
 cfg = load_preset("paper_hover").with_overrides({TINY!r})
 tr = make_trainer(cfg)
 state = tr.init(jax.random.PRNGKey(0))
@@ -44,10 +46,14 @@ shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["
 assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
 print("ok", int(state.replicated.updates))
 """
-    out = subprocess.run([sys.executable, "-c", code], env=two_device_env(), capture_output=True, text=True,
-                         timeout=300, cwd=tmp_path)
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                         capture_output=True, text=True, timeout=480, cwd=root)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "ok 60" in out.stdout
+    return run, out.stdout
+
+
+def test_two_cpu_devices_shard_envs_and_batch(one_process):
+    assert "ok 60" in one_process[1]
 
 
 def _free_port() -> int:
@@ -70,14 +76,10 @@ def _two_processes(args: list[str], log_dir: Path) -> list[subprocess.Popen]:
             for i in (1, 0)]
 
 
-def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigkill(tmp_path):
+def test_two_processes_equal_one_process_with_two_devices_and_resume_after_sigkill(one_process, tmp_path):
     """jax.distributed data parallelism: two CPU processes train the same run as one process with
     two devices; one process SIGKILLed mid-run, then both resumed, loses nothing."""
-    one = tmp_path / "one"  # two devices through the command's own option (run.cpu_devices), kept in config.json
-    out = subprocess.run([sys.executable, "-m", "quadjax.cli.train", "--no-progress", "--no-check", "--run-dir",
-                          str(one), *TINY_ARGS, "--run.cpu-devices", "2"], env={**os.environ, "JAX_PLATFORMS": "cpu"},
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
+    one = one_process[0]  # two devices through the command's own option (run.cpu_devices), kept in config.json
     assert json.loads((one / "config.json").read_text())["run"]["cpu_devices"] == 2
 
     two = tmp_path / "two"
