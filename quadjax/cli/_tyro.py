@@ -24,7 +24,10 @@ __all__ = ["description", "parse", "describe", "parse_config", "parse_options"]
 T = TypeVar("T")
 
 
-def _attribute_docstrings(obj: object, _parse=tyro._docstrings.parse_docstring_from_object) -> dict[str, str]:
+_TYRO_PARSE = getattr(tyro._docstrings, "parse_docstring_from_object", None)
+
+
+def _attribute_docstrings(obj: object, _parse=_TYRO_PARSE) -> dict[str, str]:
     """tyro's field help with each docstring's lines joined into paragraphs first (blank lines
     and list items kept). tyro 1.0 joins a field docstring's lines only where a line starts
     with a letter, and docstring_parser hands it the continuation lines still indented:
@@ -33,7 +36,8 @@ def _attribute_docstrings(obj: object, _parse=tyro._docstrings.parse_docstring_f
             for name, text in _parse(obj).items()}
 
 
-tyro._docstrings.parse_docstring_from_object = _attribute_docstrings
+if _TYRO_PARSE is not None:  # a tyro without it reads docstrings its own way (tests/test_cli.py checks the help)
+    tyro._docstrings.parse_docstring_from_object = _attribute_docstrings
 
 
 def description(doc: str) -> str:
