@@ -324,6 +324,10 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
                                   list(rows))
                 del host
             if sac_done:
+                if bar is not None:  # the bar stops short of the run's budget: say why
+                    bar.write(f"{config.run.name}: passed at {int(rep.updates)} updates (no crash, worst-seed rmse "
+                              f"{float(row['eval_rmse_worst']):.3f} m <= eval.pass_rmse = {config.eval.pass_rmse} m): "
+                              "SAC stops here (eval.stop_on_pass)", file=sys.stderr)
                 break
         writer.close()  # the run's files are whole before the refinement starts
         if bar is not None:
