@@ -362,14 +362,16 @@ def test_best_policy_rule_fewest_crashes_then_lower_worst_rmse_then_return():
     assert not _is_better(row(0, 0.2), row(0, 0.2))
 
 
-def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(tmp_path):
+def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(tmp_path, capsys):
     """A policy that already flies (the shipped tracking SAC networks, no updates in this run) passes
-    the first evaluation: SAC stops there, and the refinement keeps the starting policy."""
+    the first evaluation: SAC stops there, says so under its progress bar, and the refinement keeps
+    the starting policy."""
     config = tiny_config(**{"run.init_from": "policies/tracking.networks.msgpack", "sac.learning_starts": 1000,
                             "sac.actor_hidden": (64, 64), "sac.critic_hidden": (64, 64, 64),
                             "sac.critic_layer_norm": False, "eval.stop_on_pass": True, "eval.pass_rmse": 0.5,
                             "refine.iterations": 50})
-    run = train(config, run_dir=tmp_path / "run", progress=False)
+    run = train(config, run_dir=tmp_path / "run", progress=True)
+    assert "paper_hover: passed at 0 updates (no crash, worst-seed rmse" in capsys.readouterr().err
     logged = rows(run)
     assert [r["chunk"] for r in logged] == ["0", "1"]  # of 4: the evaluation after chunk 1 passed
     assert float(logged[-1]["eval_crashes"]) == 0 and float(logged[-1]["eval_rmse_worst"]) <= 0.5
