@@ -9,7 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 import pins
 import pytest
-from test_train import tiny_config
 
 from quadjax.agents.config import load_preset
 from quadjax.agents.refine import RefineSettings, actor_params_from_policy, make_refiner
@@ -210,20 +209,18 @@ def test_training_with_refinement_writes_the_refined_policy_and_the_pinned_rows(
         np.testing.assert_array_equal(w, v)
 
 
-def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(tmp_path):
+def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(hover, tmp_path):
     """A non-finite actor only crashes, and the loss leaves crashed steps out (it can read 0):
     the run must still stop with an error, and export its best evaluation first."""
-    # No fresh-failure flights (the preset flies 64): they play no part in the divergence (the first
-    # chunk's loss is finite either way, the actor is not, and later chunks' losses read 0), and
-    # they would triple the compile of this refiner.
-    config = tiny_config(**{"refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5,
-                            "refine.transient_envs": 0, "refine.lr": 1e38})
+    # The hover fixture's refinement (SMALL: no fresh-failure flights, which play no part in the
+    # divergence) with a learning rate that blows the shipped policy up: the learning rate is a value
+    # of the refiner's programs, so `refine_run` runs the chunk the tests above compiled (JAX's
+    # persistent compilation cache); a small evaluation keeps the new program small.
+    config = hover.config.replace(**{"refine.lr": 1e38, "refine.eval_every": 1, "eval.stop_on_pass": False,
+                                     "eval.envs": 2, "eval.seconds": 6.0})
     trainer = make_trainer(config)
-    # On the host, as `train` hands the refinement its best actor: the refiner's `init` and the
-    # evaluation are then the programs the test above compiled (JAX's persistent compilation cache).
-    actor = jax.device_get(trainer.init(jax.random.PRNGKey(0)).replicated.actor)
     with pytest.raises(TrainingDiverged, match=r"refinement became non-finite .* holds its best evaluation"):
-        refine_run(trainer, tmp_path, actor, progress=False, iterations=20)
+        refine_run(trainer, tmp_path, hover.actor, progress=False, iterations=20)
     kept = Policy.load(tmp_path / "refined_policy.npz")
     assert all(np.all(np.isfinite(w)) for w in kept.weights)
     assert int(kept.metadata["meta_refine_iterations"]) == 0

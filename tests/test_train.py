@@ -10,14 +10,17 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 from quadjax.agents.config import TrainConfig, list_presets, load_preset
+from quadjax.agents.sac.trainer import make_trainer
 from quadjax.cli.train import main
 from quadjax.policy.runtime import Policy
 from quadjax.runs.background import BackgroundWriter, host_snapshot
-from quadjax.runs.checkpoint import load_checkpoint
+from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint
+from quadjax.runs.distributed import to_devices
 from quadjax.runs.training import TrainingDiverged, train
 
 TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
@@ -283,14 +286,26 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
         np.testing.assert_array_equal(wa, wb)
 
 
+def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothing_new(tmp_path):
+    """A fresh state and the same state saved and restored must have the same avals (shape, dtype,
+    weak type) and shardings: the chunk program is keyed on them, and a mismatch (the vehicle
+    parameters, Python floats, used to come out of `init` weakly typed) made a resumed run
+    compile a second chunk."""
+    trainer = make_trainer(tiny_config())
+    state = trainer.init(trainer.initial_key())
+    save_checkpoint(tmp_path / "checkpoint.msgpack", state, 1)
+    restored = to_devices(load_checkpoint(tmp_path / "checkpoint.msgpack", state)[0], state)
+    kinds = lambda tree: [(jax.typeof(x), x.sharding) for x in jax.tree.leaves(tree)]  # noqa: E731
+    assert kinds(restored) == kinds(state)
+    assert not any(jax.typeof(x).weak_type for x in jax.tree.leaves(state))
+
+
 def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
     # Updates start in chunk 1; a huge critic learning rate blows the parameters up there.
     config = tiny_config(**{"sac.learning_starts": 20, "sac.critic_lr": 1e30, "sac.actor_lr": 1e30})
     with pytest.raises(TrainingDiverged, match=r"non-finite .* at gradient update \d+ \(chunk 1"):
         train(config, run_dir=tmp_path / "run", progress=False)
-    import jax
 
-    from quadjax.agents.sac.trainer import make_trainer
 
     template = make_trainer(config).init(jax.random.PRNGKey(0))
     state, next_chunk = load_checkpoint(tmp_path / "run" / "checkpoint.msgpack", template)
@@ -300,9 +315,7 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
 
 
 def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
-    import jax
 
-    from quadjax.agents.sac.trainer import make_trainer
     from quadjax.runs.checkpoint import CheckpointError, warm_start
 
     source = train(tiny_config(**{"run.total_steps": 40}), run_dir=tmp_path / "source", progress=False)
@@ -328,9 +341,7 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
 
 
 def test_actor_average_is_what_gets_exported(tmp_path):
-    import jax
 
-    from quadjax.agents.sac.trainer import make_trainer
 
     config = tiny_config(**{"sac.actor_average": 0.9})
     trainer = make_trainer(config)
@@ -387,9 +398,7 @@ def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(
 
 
 def test_population_keeps_the_best_member_by_evaluation(tmp_path):
-    import jax
 
-    from quadjax.agents.sac.trainer import make_trainer
     from quadjax.runs.checkpoint import load_checkpoint as load
 
     config = tiny_config(**{"run.num_seeds": 2, "run.total_steps": 40})

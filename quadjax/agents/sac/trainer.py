@@ -174,6 +174,14 @@ def _optimizer(lr: float, clip: float | None, end_fraction: float = 1.0,
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip else adam
 
 
+def _strongly_typed(x: jax.Array) -> jax.Array:
+    """`x` with JAX's weak type dropped (same dtype, same values). The vehicle parameters are Python
+    floats, so a fresh env batch holds weakly typed arrays; a state restored from a checkpoint
+    (NumPy) holds strong ones. `init` returns strong types throughout, so a resumed run's chunk is
+    the fresh run's program and not a second compile."""
+    return jax.lax.convert_element_type(x, x.dtype)
+
+
 def all_finite(tree: Any) -> jax.Array:
     """True when every leaf of `tree` is finite (a traced or concrete boolean)."""
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]
@@ -233,7 +241,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
                          episode_return=jnp.zeros(n_local, jnp.float32), key=k_loop, recent=recent)
 
         local = jax.vmap(local_init)(jax.random.split(k_env, n_dev), jax.random.split(k_loop, n_dev))
-        return TrainState(replicated=replicated, local=local)
+        return jax.tree.map(_strongly_typed, TrainState(replicated=replicated, local=local))
 
     # -- one gradient update (per device, gradients averaged over devices) ------
     def update(rep: Replicated, batch: sac.Transition, key: jax.Array):
