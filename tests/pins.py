@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
-
-import xla_test_flags
 
 PINS = Path(__file__).parent / "data" / "pins.json"
 POLICIES = Path(__file__).resolve().parents[1] / "policies"
@@ -78,7 +77,7 @@ def compute() -> dict:
 
 if __name__ == "__main__":
     if "--default-xla" not in sys.argv:  # the tests' XLA settings (conftest.py), so the test compares like with like
-        xla_test_flags.apply()
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
     figures = compute()
     PINS.write_text(json.dumps(figures, indent=1) + "\n")
     print(f"wrote {PINS}", file=sys.stderr)
