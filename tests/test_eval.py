@@ -8,6 +8,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from test_train import tiny_config
 
 from quadjax.inference import Policy
 from quadjax.rollout.engine import Rollout
@@ -206,16 +207,14 @@ def test_cli_end_to_end_with_readme(tmp_path, capsys):
 
 def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     """A training run directory is evaluated through its checkpoint's actor, exactly as its export."""
-    from quadjax.agents.config import load_preset
     from quadjax.agents.sac.trainer import make_trainer
     from quadjax.policy.export import export_policy
     from quadjax.runs.checkpoint import save_checkpoint
     from quadjax.runs.loading import load_policy
 
-    config = load_preset("paper_hover").with_overrides({
-        "sac.num_envs": 2, "sac.buffer_size": 200, "sac.batch_size": 4, "sac.learning_starts": 1,
-        "sac.actor_hidden": (8, 8), "sac.critic_hidden": (8, 8, 8), "run.tensorboard": False,
-        "sac.obs_error_scale": 0.5})
+    # The trainer tests' tiny config (its init is then a program they compiled), with an observation
+    # scaling of its own that the loaded policy must carry.
+    config = tiny_config(**{"sac.obs_error_scale": 0.5})
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(3))
     run = tmp_path / "run"
