@@ -133,7 +133,7 @@ def test_vector_env_is_the_single_env_batched():
 def test_vector_next_step_autoreset():
     """Gymnasium's default: the step after an episode ends starts the next one (reward 0, flags
     false, action ignored); the new episode is a fresh draw."""
-    n = 3
+    n = 4  # as in the test above: the same compiled programs
     venv = ge.QuadrotorVectorEnv(n, CONFIG, autoreset_mode="NextStep")
     first, _ = venv.reset(seed=0)
     for a in _actions(L, n):
