@@ -300,6 +300,24 @@ def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothin
     assert not any(jax.typeof(x).weak_type for x in jax.tree.leaves(state))
 
 
+def test_the_progress_bar_is_text_where_a_notebook_bar_could_not_draw(monkeypatch):
+    """Without ipywidgets tqdm's notebook bar warns "IProgress not found" and prints lines: a run
+    then draws the text bar; with ipywidgets, tqdm.auto's choice (the notebook bar in Jupyter)."""
+    import importlib.util
+
+    import tqdm.auto
+    import tqdm.std
+
+    from quadjax.runs.training import progress_bar_class
+
+    real = importlib.util.find_spec
+    for present, bar in ((False, tqdm.std.tqdm), (True, tqdm.auto.tqdm)):
+        monkeypatch.setattr(importlib.util, "find_spec",
+                            lambda name, *args, p=present: (real("tqdm") if p else None) if name == "ipywidgets"
+                            else real(name, *args))
+        assert progress_bar_class() is bar
+
+
 def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
     # Updates start in chunk 1; a huge critic learning rate blows the parameters up there.
     config = tiny_config(**{"sac.learning_starts": 20, "sac.critic_lr": 1e30, "sac.actor_lr": 1e30})

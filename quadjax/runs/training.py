@@ -24,6 +24,7 @@ run waits for them before it refines or returns, also after an error or an inter
 from __future__ import annotations
 
 import csv
+import importlib.util
 import math
 import sys
 import time
@@ -32,8 +33,9 @@ from typing import Any
 
 import jax
 import numpy as np
+import tqdm.auto
+import tqdm.std
 from flax import serialization
-from tqdm.auto import tqdm
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
 from quadjax.agents.refine import trainer_refiner
@@ -49,6 +51,15 @@ __all__ = ["train", "refine_run", "passes", "TrainingDiverged"]
 
 class TrainingDiverged(RuntimeError):
     """A loss or parameter became NaN or inf; the last good checkpoint is kept."""
+
+
+def progress_bar_class() -> type:
+    """The progress bar a run draws: tqdm's notebook bar in Jupyter when ipywidgets is there to
+    draw it, else the text bar. (Without ipywidgets the notebook bar warns "IProgress not found"
+    and prints its updates as lines; the text bar redraws one line in a notebook too.)"""
+    if importlib.util.find_spec("ipywidgets") is None:
+        return tqdm.std.tqdm
+    return tqdm.auto.tqdm
 
 
 def _run_dir(config: TrainConfig) -> Path:
@@ -247,9 +258,9 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
 
     bar = None
     if progress and main:
-        bar = tqdm(total=config.num_chunks * config.run.chunk_steps * config.sac.num_envs, initial=start_chunk *
-                   config.run.chunk_steps * config.sac.num_envs, unit="step", unit_scale=True, dynamic_ncols=True,
-                   desc=config.run.name)
+        bar_class, env_steps_per_chunk = progress_bar_class(), config.run.chunk_steps * config.sac.num_envs
+        bar = bar_class(total=config.num_chunks * env_steps_per_chunk, initial=start_chunk * env_steps_per_chunk,
+                        unit="step", unit_scale=True, dynamic_ncols=True, desc=config.run.name)
     rows = _read_rows(csv_path, start_chunk)
     best = None
     for previous in rows:
@@ -412,8 +423,8 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
         state = refiner.init(actor_params, jax.random.PRNGKey(config.run.seed + 3_000_017))
     bar = None
     if progress:
-        bar = tqdm(total=n_chunks * config.refine.chunk, unit="it", dynamic_ncols=True,
-                   desc=f"{config.run.name} refine")
+        bar = progress_bar_class()(total=n_chunks * config.refine.chunk, unit="it", dynamic_ncols=True,
+                                   desc=f"{config.run.name} refine")
     try:
         for c in range(n_chunks):
             state, metrics = refiner.chunk(state)
