@@ -178,7 +178,7 @@ def _strongly_typed(x: jax.Array) -> jax.Array:
     """`x` with JAX's weak type dropped (same dtype, same values). The vehicle parameters are Python
     floats, so a fresh env batch holds weakly typed arrays; a state restored from a checkpoint
     (NumPy) holds strong ones. `init` returns strong types throughout, so a resumed run's chunk is
-    the fresh run's program and not a second compile."""
+    the fresh run's program (one compilation-cache entry, not two)."""
     return jax.lax.convert_element_type(x, x.dtype)
 
 
