@@ -2,6 +2,7 @@
 devices and processes: test_distributed.py)."""
 
 import csv
+import importlib.util
 import json
 import os
 import signal
@@ -13,6 +14,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+import tqdm.auto
+import tqdm.std
 
 from quadjax.agents.config import TrainConfig, list_presets, load_preset
 from quadjax.agents.sac.trainer import make_trainer
@@ -21,7 +24,7 @@ from quadjax.policy.runtime import Policy
 from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint
 from quadjax.runs.distributed import to_devices
-from quadjax.runs.training import TrainingDiverged, train
+from quadjax.runs.training import TrainingDiverged, progress_bar_class, train
 
 TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
         "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 80, "run.checkpoint_every": 1,
@@ -303,18 +306,14 @@ def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothin
 def test_the_progress_bar_is_text_where_a_notebook_bar_could_not_draw(monkeypatch):
     """Without ipywidgets tqdm's notebook bar warns "IProgress not found" and prints lines: a run
     then draws the text bar; with ipywidgets, tqdm.auto's choice (the notebook bar in Jupyter)."""
-    import importlib.util
-
-    import tqdm.auto
-    import tqdm.std
-
-    from quadjax.runs.training import progress_bar_class
-
     real = importlib.util.find_spec
     for present, bar in ((False, tqdm.std.tqdm), (True, tqdm.auto.tqdm)):
-        monkeypatch.setattr(importlib.util, "find_spec",
-                            lambda name, *args, p=present: (real("tqdm") if p else None) if name == "ipywidgets"
-                            else real(name, *args))
+        def find_spec(name, *args, present=present):
+            if name == "ipywidgets":
+                return real("tqdm") if present else None  # any spec stands for "installed"
+            return real(name, *args)
+
+        monkeypatch.setattr(importlib.util, "find_spec", find_spec)
         assert progress_bar_class() is bar
 
 
@@ -324,7 +323,6 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
     with pytest.raises(TrainingDiverged, match=r"non-finite .* at gradient update \d+ \(chunk 1"):
         train(config, run_dir=tmp_path / "run", progress=False)
 
-
     template = make_trainer(config).init(jax.random.PRNGKey(0))
     state, next_chunk = load_checkpoint(tmp_path / "run" / "checkpoint.msgpack", template)
     assert next_chunk == 1
@@ -333,7 +331,6 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
 
 
 def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
-
     from quadjax.runs.checkpoint import CheckpointError, warm_start
 
     source = train(tiny_config(**{"run.total_steps": 40}), run_dir=tmp_path / "source", progress=False)
@@ -359,8 +356,6 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
 
 
 def test_actor_average_is_what_gets_exported(tmp_path):
-
-
     config = tiny_config(**{"sac.actor_average": 0.9})
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(0))
@@ -416,9 +411,6 @@ def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(
 
 
 def test_population_keeps_the_best_member_by_evaluation(tmp_path):
-
-    from quadjax.runs.checkpoint import load_checkpoint as load
-
     config = tiny_config(**{"run.num_seeds": 2, "run.total_steps": 40})
     run = train(config, run_dir=tmp_path / "run", progress=False)
     with (run / "population.csv").open() as f:
@@ -431,7 +423,7 @@ def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     assert members[0]["eval_return"] != members[1]["eval_return"]  # two different learners
     # best_policy.npz is that member's exported actor, seeded run.seed + member.
     trainer = make_trainer(config)
-    state, _ = load(run / "checkpoint.msgpack", trainer.init(trainer.initial_key()))
+    state, _ = load_checkpoint(run / "checkpoint.msgpack", trainer.init(trainer.initial_key()))
     actor = trainer.member(trainer.policy_params(state), int(best["member"]))
     exported = Policy.load(run / "best_policy.npz")
     np.testing.assert_array_equal(exported.weights[0], np.asarray(actor["params"]["Dense_0"]["kernel"]))

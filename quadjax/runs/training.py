@@ -55,8 +55,8 @@ class TrainingDiverged(RuntimeError):
 
 def progress_bar_class() -> type:
     """The progress bar a run draws: tqdm's notebook bar in Jupyter when ipywidgets is there to
-    draw it, else the text bar. (Without ipywidgets the notebook bar warns "IProgress not found"
-    and prints its updates as lines; the text bar redraws one line in a notebook too.)"""
+    draw it, else the text bar (without ipywidgets the notebook bar warns "IProgress not found"
+    and prints its updates as lines)."""
     if importlib.util.find_spec("ipywidgets") is None:
         return tqdm.std.tqdm
     return tqdm.auto.tqdm
