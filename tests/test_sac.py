@@ -48,6 +48,13 @@ def test_polyak_update():
     online = {"w": jnp.array([1.0, 0.0])}
     out = sac.polyak_update(target, online, 0.05)
     np.testing.assert_allclose(out["w"], [0.05, 9.5], rtol=1e-6)
+    # The trainer's actor average passes float32 tau and keep = 1 - tau rounded once from float64:
+    # the same bits as the constants 1 - tau and tau of a program.
+    tau = 1.0 - 0.999
+    for w in (jnp.array([0.3, -7.1]), jnp.array([1e-3, 123.4])):
+        as_values = jax.jit(sac.polyak_update)({"w": w}, online, jnp.float32(tau), jnp.float32(0.999))
+        as_constants = jax.jit(lambda t, o: sac.polyak_update(t, o, tau))({"w": w}, online)
+        np.testing.assert_array_equal(as_values["w"], as_constants["w"])
 
 
 def test_tanh_gaussian_log_prob_matches_direct_formula():

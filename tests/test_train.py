@@ -355,6 +355,20 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
         warm_start(fresh, tmp_path / "missing")
 
 
+def test_runs_that_differ_only_in_sac_settings_share_one_chunk_program():
+    """Learning rates, the warm-up, the actor average and a warm start are values of the chunk
+    (`SACSettings`), not constants: such runs lower to one program, which the compilation cache then
+    serves (the divergence test below shows the values are used: a huge learning rate blows up)."""
+    base = make_trainer(tiny_config())
+    other = make_trainer(tiny_config(**{"sac.actor_lr": 3e-4, "sac.critic_lr": 1e30, "sac.alpha_lr": 0.1,
+                                        "sac.learning_starts": 100, "sac.actor_average": 0.9,
+                                        "run.init_from": "policies/tracking.networks.msgpack"}))
+    assert all(a != b for a, b in zip(base.settings, other.settings, strict=True))
+    state = jax.eval_shape(base.init, base.initial_key())
+    programs = [t.jit_chunk.lower(state, t.settings.on_mesh(t.mesh)).as_text() for t in (base, other)]
+    assert programs[0] == programs[1]
+
+
 def test_actor_average_is_what_gets_exported(tmp_path):
     config = tiny_config(**{"sac.actor_average": 0.9})
     trainer = make_trainer(config)

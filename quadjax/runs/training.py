@@ -276,7 +276,7 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     eval_key = jax.random.PRNGKey(config.run.seed + 1_000_003)
     run_chunk = trainer.chunk
     if distributed.process_count() > 1 and not sac_done:  # compiled before the processes meet (see distributed)
-        run_chunk = trainer.chunk.lower(state).compile()
+        run_chunk = trainer.compiled_chunk(state)
     writer = BackgroundWriter()  # checkpoints, the latest policy and the curves, written beside the next chunk
     try:
         for chunk in range(start_chunk, start_chunk if sac_done else end_chunk):

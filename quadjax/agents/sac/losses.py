@@ -162,6 +162,8 @@ def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float)
     return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
 
 
-def polyak_update(target: Any, online: Any, tau: float) -> Any:
-    """theta' <- (1 - tau) theta' + tau theta, leaf by leaf."""
-    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+def polyak_update(target: Any, online: Any, tau: float | jax.Array, keep: float | jax.Array | None = None) -> Any:
+    """theta' <- keep theta' + tau theta, leaf by leaf; keep is 1 - tau unless given (a value
+    computed once in float64, where tau is a float32 argument and 1 - tau would round again)."""
+    keep = 1.0 - tau if keep is None else keep
+    return jax.tree.map(lambda t, o: keep * t + tau * o, target, online)

@@ -7,7 +7,9 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
 - `chunk(state) -> (state, metrics)`: `config.run.chunk_steps` vectorised env
   steps, each followed by `sac.updates_per_step` gradient updates, as one XLA
   program (`lax.scan`), with the state donated so buffers are updated in place;
-  `metrics` is a dict of named scalars (`chunk_metrics`), logged as they are;
+  `metrics` is a dict of named scalars, logged as they are. SAC's numeric settings
+  (`SACSettings`: learning rates, warm-up, the actor average) are values of that
+  program, not constants, so runs that differ only in them share one compiled chunk;
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
   `config.eval.seconds` long, flown by `quadjax.rollout.engine.fly`) with the hover
   check's rmse (`make_evaluator`, which also evaluates actors that another learner
@@ -30,9 +32,10 @@ plain SPMD with no communication.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -51,8 +54,8 @@ from quadjax.sim.trajectories import HOLD_TIME
 from quadjax.task.env import REWARD_METRICS, QuadrotorEnv, observation_normalization
 from quadjax.task.wrappers import wrap_for_training
 
-__all__ = ["Trainer", "TrainState", "LOSS_METRICS", "make_trainer", "make_evaluator", "deterministic_action",
-           "all_finite", "describe_throughput"]
+__all__ = ["Trainer", "TrainState", "SACSettings", "LOSS_METRICS", "make_trainer", "make_evaluator",
+           "deterministic_action", "all_finite", "describe_throughput"]
 
 AXIS = "devices"
 
@@ -108,6 +111,42 @@ LOSS_METRICS = {
 during the warm-up). A new term is logged by adding it here and to the update's `stats`."""
 
 
+class SACSettings(NamedTuple):
+    """The SAC settings that the trainer's chunk takes as values (a new value is not a new compile);
+    sizes, widths, the n-step length, the schedule's shape, gamma and tau stay constants of the
+    program. `of(config)` reads them from a training config."""
+
+    actor_lr: float
+    critic_lr: float
+    actor_lr_end: float
+    """actor_lr * sac.lr_end_fraction: where the linear decay ends (unused when the fraction is 1)."""
+    critic_lr_end: float
+    alpha_lr: float
+    learning_starts: int
+    actor_average: float
+    """The actor average's decay per update (sac.actor_average)."""
+    actor_average_step: float
+    """1 - actor_average, in float64 as a constant of the program would be, then rounded to float32."""
+    random_warmup: bool
+    """Random actions during the warm-up: true unless the run is warm-started (run.init_from)."""
+
+    @classmethod
+    def of(cls, config: TrainConfig) -> SACSettings:
+        s = config.sac
+        return cls(actor_lr=s.actor_lr, critic_lr=s.critic_lr, actor_lr_end=s.actor_lr * s.lr_end_fraction,
+                   critic_lr_end=s.critic_lr * s.lr_end_fraction, alpha_lr=s.alpha_lr,
+                   learning_starts=s.learning_starts, actor_average=s.actor_average,
+                   actor_average_step=1.0 - s.actor_average, random_warmup=config.run.init_from is None)
+
+    def on_mesh(self, mesh: Mesh) -> SACSettings:
+        """The settings as the chunk's argument: float32, int32 and bool scalars, strongly typed (the
+        program is the same whatever the values), replicated over `mesh` (every process's devices)."""
+        replicated = NamedSharding(mesh, PartitionSpec())
+        typed = [np.bool_(v) if isinstance(v, bool) else np.int32(v) if isinstance(v, int) else np.float32(v)
+                 for v in self]
+        return SACSettings(*(jax.make_array_from_callback((), replicated, lambda _, v=v: v) for v in typed))
+
+
 @dataclasses.dataclass
 class Trainer:
     """Jitted training functions and the objects they were built from."""
@@ -120,13 +159,11 @@ class Trainer:
     init: Callable[[jax.Array], TrainState]
     """`init(key)`: the initial state; for a population, `key` holds one key per member
     (`initial_key` gives the run's)."""
-    chunk: Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]
-    """One chunk and its metrics: `LOSS_METRICS`' means over its updates; the chunk's mean
-    reward per step and env (`step_reward`) and of each of its terms (the env's `REWARD_METRICS`:
-    `reward_distance`, ...); `episode_return` (mean return of the episodes that ended in it,
-    NaN if none), `episodes` and `crashes` (counts, int32); and `first_bad_update`, the update
-    count at the first non-finite loss or parameter in the chunk, -1 if none (a signal, not a
-    figure). Averaged or summed over devices."""
+    jit_chunk: Callable[[TrainState, SACSettings], tuple[TrainState, dict[str, jax.Array]]]
+    """The jitted chunk, taking the numeric settings as its second argument (`chunk` gives it
+    `settings`); its state argument is donated."""
+    settings: SACSettings
+    """The numeric settings `chunk` runs with (`SACSettings.of(config)`)."""
     evaluate: Callable[[Any, jax.Array], dict]
     """`evaluate(actor_params, key)`: one learner's evaluation (`make_evaluator`)."""
     obs_mean: jax.Array
@@ -134,6 +171,25 @@ class Trainer:
     evaluate_members: Callable[[Any, jax.Array], dict] | None = None
     """For a population: `evaluate` of every member at once (parameters and figures with a
     leading member axis); None for a single learner."""
+
+    @functools.cached_property
+    def _settings_on_mesh(self) -> SACSettings:
+        return self.settings.on_mesh(self.mesh)
+
+    def chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One chunk (`state` is donated) and its metrics: `LOSS_METRICS`' means over its updates;
+        the chunk's mean reward per step and env (`step_reward`) and of each of its terms (the env's
+        `REWARD_METRICS`: `reward_distance`, ...); `episode_return` (mean return of the episodes
+        that ended in it, NaN if none), `episodes` and `crashes` (counts, int32); and
+        `first_bad_update`, the update count at the first non-finite loss or parameter in the
+        chunk, -1 if none (a signal, not a figure). Averaged or summed over devices."""
+        return self.jit_chunk(state, self._settings_on_mesh)
+
+    def compiled_chunk(self, state: TrainState) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
+        """`chunk`, compiled now for `state`'s shapes (ahead of a run whose processes must not
+        compile at different times, `quadjax.runs.distributed`)."""
+        compiled = self.jit_chunk.lower(state, self._settings_on_mesh).compile()
+        return lambda state: compiled(state, self._settings_on_mesh)
 
     @property
     def num_devices(self) -> int:
@@ -165,11 +221,11 @@ class Trainer:
         return state.replicated.actor_average
 
 
-def _optimizer(lr: float, clip: float | None, end_fraction: float = 1.0,
+def _optimizer(lr: float | jax.Array, clip: float | None, lr_end: float | jax.Array | None = None,
                decay_updates: int = 1) -> optax.GradientTransformation:
-    """Adam, with the learning rate decaying linearly to `end_fraction` of `lr`
-    over `decay_updates` updates (constant when end_fraction is 1)."""
-    schedule = lr if end_fraction == 1.0 else optax.linear_schedule(lr, lr * end_fraction, max(decay_updates, 1))
+    """Adam, with the learning rate decaying linearly from `lr` to `lr_end` over `decay_updates`
+    updates (constant when lr_end is None)."""
+    schedule = lr if lr_end is None else optax.linear_schedule(lr, lr_end, max(decay_updates, 1))
     adam = optax.adam(schedule)
     return optax.chain(optax.clip_by_global_norm(clip), adam) if clip else adam
 
@@ -201,9 +257,16 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     actor = sac.Actor(hidden=config.sac.actor_hidden, action_size=env.action_size, init_log_std=config.sac.init_log_std)
     critic = sac.Critic(hidden=config.sac.critic_hidden, layer_norm=config.sac.critic_layer_norm)
     decay_updates = max(config.run.total_steps - config.sac.learning_starts, 1) * config.sac.updates_per_step
-    actor_opt = _optimizer(config.sac.actor_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
-    critic_opt = _optimizer(config.sac.critic_lr, config.sac.grad_clip, config.sac.lr_end_fraction, decay_updates)
-    alpha_opt = optax.adam(config.sac.alpha_lr)
+    decays = config.sac.lr_end_fraction != 1.0
+
+    def optimizers(s: SACSettings) -> tuple[optax.GradientTransformation, ...]:
+        """The actor's, critics' and temperature's Adam with `s`'s learning rates (their states'
+        structure does not depend on the values, so `init` builds them from the config's)."""
+        return (_optimizer(s.actor_lr, config.sac.grad_clip, s.actor_lr_end if decays else None, decay_updates),
+                _optimizer(s.critic_lr, config.sac.grad_clip, s.critic_lr_end if decays else None, decay_updates),
+                optax.adam(s.alpha_lr))
+
+    actor_opt, critic_opt, alpha_opt = optimizers(SACSettings.of(config))
     obs_mean, obs_std = observation_normalization(config.sac.obs_error_scale, config.sac.obs_velocity_scale)
     normalize = lambda o: (o - obs_mean) / obs_std
 
@@ -244,7 +307,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         return jax.tree.map(_strongly_typed, TrainState(replicated=replicated, local=local))
 
     # -- one gradient update (per device, gradients averaged over devices) ------
-    def update(rep: Replicated, batch: sac.Transition, key: jax.Array):
+    def update(rep: Replicated, batch: sac.Transition, key: jax.Array, s: SACSettings):
+        actor_opt, critic_opt, alpha_opt = optimizers(s)
         k_next, k_pi = jax.random.split(key)
         alpha = jnp.exp(rep.log_alpha)
 
@@ -290,7 +354,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
             actor_params, actor_opt_state, log_alpha, alpha_opt_state, pi_loss, logp = jax.lax.cond(
                 rep.updates % actor_every == 0, actor_step, hold, rep)
 
-        actor_average = (sac.polyak_update(rep.actor_average, actor_params, 1.0 - config.sac.actor_average)
+        actor_average = (sac.polyak_update(rep.actor_average, actor_params, s.actor_average_step, s.actor_average)
                          if config.sac.actor_average > 0 else actor_params)
         new = rep.replace(
             actor=actor_params, actor_average=actor_average, critic=critic_params,
@@ -305,7 +369,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         return new, jax.lax.pmean(jnp.stack([stats[name] for name in LOSS_METRICS]), AXIS)
 
     # -- one vectorised env step followed by K updates -------------------------
-    def env_step(carry, _):
+    def env_step(s: SACSettings, carry, _):
         rep, loc, acc = carry
         key, k_act, k_rand, k_mask, k_upd = jax.random.split(loc.key, 5)
         obs = loc.env_state.obs
@@ -314,9 +378,9 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         policy_action = sac.tanh_gaussian(mean, log_std).sample(seed=k_act)
         random_action = jax.random.uniform(k_rand, policy_action.shape, minval=-1.0, maxval=1.0)
         explore = jax.random.uniform(k_mask, (n_local, 1)) < config.sac.random_action_prob
-        warmup = rep.env_steps < config.sac.learning_starts
+        warmup = rep.env_steps < s.learning_starts
         # A warm-started run fills its buffer with its own (already flying) policy's actions.
-        random_warmup = warmup if config.run.init_from is None else jnp.zeros((), bool)
+        random_warmup = jnp.logical_and(warmup, s.random_warmup)
         action = jnp.where(jnp.logical_or(explore, random_warmup), random_action, policy_action)
 
         next_state = train_env.step(loc.env_state, action)
@@ -350,7 +414,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         def do_updates(rep):
             def one(rep, k):
                 batch = sac.buffer_sample(buffer, k, batch_local)
-                return update(rep, batch, k)
+                return update(rep, batch, k, s)
             return jax.lax.scan(one, rep, jax.random.split(k_upd, config.sac.updates_per_step))
 
         def skip(rep):
@@ -365,13 +429,14 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         rep = rep.replace(env_steps=rep.env_steps + 1)
         return (rep, loc, acc), None
 
-    def local_chunk(rep: Replicated, loc: Local):
+    def local_chunk(rep: Replicated, loc: Local, s: SACSettings):
         loc = jax.tree.map(lambda x: x[0], loc)  # drop the device axis of this shard
         zero = jnp.zeros((), jnp.float32)
         acc = {"sums": {name: zero for name in ("return_sum", "episodes", "crashes", "step_reward", *REWARD_METRICS)},
                "stats_sum": jnp.zeros(len(LOSS_METRICS), jnp.float32), "stat_count": jnp.zeros((), jnp.int32),
                "first_bad": jnp.asarray(-1, jnp.int32)}
-        (rep, loc, acc), _ = jax.lax.scan(env_step, (rep, loc, acc), None, length=config.run.chunk_steps)
+        (rep, loc, acc), _ = jax.lax.scan(functools.partial(env_step, s), (rep, loc, acc), None,
+                                          length=config.run.chunk_steps)
         sums = jax.lax.psum(acc["sums"], AXIS)
         nan = jnp.asarray(jnp.nan, jnp.float32)
         steps = config.run.chunk_steps * config.sac.num_envs
@@ -388,11 +453,11 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
 
     rep_spec = PartitionSpec()
     loc_spec = PartitionSpec(AXIS)
-    sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec),
+    sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec, PartitionSpec()),
                                   out_specs=(rep_spec, loc_spec, rep_spec), check_vma=False)
 
-    def chunk(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        rep, loc, metrics = sharded_chunk(state.replicated, state.local)
+    def chunk(state: TrainState, s: SACSettings) -> tuple[TrainState, dict[str, jax.Array]]:
+        rep, loc, metrics = sharded_chunk(state.replicated, state.local, s)
         return TrainState(replicated=rep, local=loc), metrics
 
     population = config.run.num_seeds
@@ -403,8 +468,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
         def init(keys: jax.Array) -> TrainState:
             return jax.vmap(single_init)(keys)
 
-        def chunk(state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-            return jax.vmap(single_chunk)(state)
+        def chunk(state: TrainState, s: SACSettings) -> tuple[TrainState, dict[str, jax.Array]]:
+            return jax.vmap(single_chunk, in_axes=(0, None))(state, s)
 
     shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
     jit_init = jax.jit(init, out_shardings=shardings)
@@ -413,7 +478,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
     members = make_evaluator(config, env, actor, obs_mean, obs_std, population=population) if population > 1 else None
     return Trainer(config=config, env=env, actor=actor, critic=critic, mesh=mesh, init=jit_init,
-                   chunk=jit_chunk, evaluate=evaluate, obs_mean=obs_mean, obs_std=obs_std, evaluate_members=members)
+                   jit_chunk=jit_chunk, settings=SACSettings.of(config), evaluate=evaluate, obs_mean=obs_mean,
+                   obs_std=obs_std, evaluate_members=members)
 
 
 def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
