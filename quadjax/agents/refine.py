@@ -112,9 +112,9 @@ class Refiner:
 
     init: Callable[[Any, jax.Array], RefineState]
     jit_chunk: Callable[..., tuple[RefineState, dict]]
-    """The jitted chunk, loss-and-gradient and loss terms, each taking the settings as its last argument."""
-    jit_loss_and_grad: Callable[..., tuple[jax.Array, Any]]
-    jit_loss_terms: Callable[..., dict]
+    """The jitted chunk and one window's loss terms with the loss's gradient, each taking the settings
+    as its last argument."""
+    jit_terms_and_grad: Callable[..., tuple[dict, Any]]
     settings: RefineSettings
     """The numeric settings `chunk`, `loss_and_grad` and `loss_terms` use (`with_settings` for others)."""
 
@@ -126,10 +126,11 @@ class Refiner:
         return self.jit_chunk(state, self.settings)
 
     def loss_and_grad(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> tuple[jax.Array, Any]:
-        return self.jit_loss_and_grad(actor_params, env_state, _default_key(key), self.settings)
+        terms, grads = self.jit_terms_and_grad(actor_params, env_state, _default_key(key), self.settings)
+        return terms["loss"], grads
 
     def loss_terms(self, actor_params: Any, env_state: Any, key: jax.Array | None = None) -> dict:
-        return self.jit_loss_terms(actor_params, env_state, _default_key(key), self.settings)
+        return self.jit_terms_and_grad(actor_params, env_state, _default_key(key), self.settings)[0]
 
 
 def _default_key(key: jax.Array | None) -> jax.Array:
@@ -142,7 +143,8 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
     change| per step; `loss_and_grad(actor_params, env_state, key)`: one window's loss and its
     gradient; `loss_terms(actor_params, env_state, key)`: the same window's loss with its
     continuing-flight (Huber) and fresh-failure (plain) squared errors and each continuing
-    flight's cost (`vehicle_costs`), without the gradient.
+    flight's cost (`vehicle_costs`). Both are one jitted program (the terms are the value whose
+    gradient `loss_and_grad` returns), for inspection and tests; the refinement runs `chunk`.
     All jitted; `chunk`, `loss_and_grad` and `loss_terms` use the config's numeric settings
     (`RefineSettings`), and `Refiner.with_settings` runs the same compiled programs with others.
     `policy(actor_params, raw_obs) -> action` is the deterministic, exported behaviour
@@ -211,17 +213,13 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
         state, metrics = jax.lax.scan(one, state, None, length=r.chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
-    def loss_and_grad(actor_params, env_state, key, s: RefineSettings):
-        (loss, _), grads = jax.value_and_grad(window, has_aux=True)(actor_params, env_state, key, s)
-        return loss, grads
-
-    def loss_terms(actor_params, env_state, key, s: RefineSettings) -> dict:
-        loss, (_, sq, _, tsq, costs) = window(actor_params, env_state, key, s)
-        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}
+    def terms_and_grad(actor_params, env_state, key, s: RefineSettings) -> tuple[dict, Any]:
+        (loss, (_, sq, _, tsq, costs)), grads = jax.value_and_grad(window, has_aux=True)(
+            actor_params, env_state, key, s)
+        return {"loss": loss, "squared_error": sq, "transient_squared_error": tsq, "vehicle_costs": costs}, grads
 
     return Refiner(init=jax.jit(init), jit_chunk=jax.jit(chunk, donate_argnums=0),
-                   jit_loss_and_grad=jax.jit(loss_and_grad), jit_loss_terms=jax.jit(loss_terms),
-                   settings=RefineSettings.of(config))
+                   jit_terms_and_grad=jax.jit(terms_and_grad), settings=RefineSettings.of(config))
 
 
 def trainer_refiner(trainer: Any) -> Refiner:
