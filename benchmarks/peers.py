@@ -80,10 +80,12 @@ REFINE_MAX_CRASHES = 3
 TINY = dict(brax=dict(num_envs=4, batch_size=16, grad_updates_per_step=1, min_replay_size=16, max_replay_size=4096,
                       hidden_layer_sizes=(8, 8), num_eval_envs=2, epoch_steps=4),
             sb3=dict(learning_starts=20, batch_size=16, buffer_size=10_000, net_arch=(8, 8)),
-            quadjax={"sac.num_envs": 8, "run.chunk_steps": 5, "sac.updates_per_step": 1, "sac.batch_size": 16,
-                     "sac.buffer_size": 4096, "sac.learning_starts": 1, "sac.actor_hidden": (8, 8),
-                     "sac.critic_hidden": (8, 8, 8), "refine.iterations": 2, "refine.chunk": 1, "refine.envs": 4,
-                     "refine.horizon": 5, "refine.transient_envs": 0})
+            # The trainer tests' tiny sizes (tests/test_train.py): under the test suite the quadjax
+            # trainer's programs come from its compilation cache.
+            quadjax={"sac.num_envs": 8, "run.chunk_steps": 20, "sac.updates_per_step": 2, "sac.batch_size": 16,
+                     "sac.buffer_size": 800, "sac.learning_starts": 10, "sac.actor_hidden": (16, 16),
+                     "sac.critic_hidden": (16, 16, 16), "task.episode_length": 30, "refine.iterations": 2,
+                     "refine.chunk": 1, "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 0})
 
 
 # ============================================================================ worker side

@@ -24,7 +24,7 @@ from quadjax.policy.runtime import Policy
 from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint
 from quadjax.runs.distributed import to_devices
-from quadjax.runs.training import TrainingDiverged, progress_bar_class, train
+from quadjax.runs.training import TrainingDiverged, progress_bar_class, refine_run, train
 
 TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
         "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 80, "run.checkpoint_every": 1,
@@ -367,6 +367,18 @@ def test_runs_that_differ_only_in_sac_settings_share_one_chunk_program():
     state = jax.eval_shape(base.init, base.initial_key())
     programs = [t.jit_chunk.lower(state, t.settings.on_mesh(t.mesh)).as_text() for t in (base, other)]
     assert programs[0] == programs[1]
+
+
+def test_the_refinements_evaluations_run_the_evaluator_that_sacs_compiled(tmp_path):
+    """SAC evaluates its actor as the chunk leaves it (replicated over the trainer's devices); the
+    refinement starts from an actor read back from a file (host arrays): placed like SAC's, it runs
+    the same compiled evaluator, not a second one."""
+    trainer = make_trainer(tiny_config())
+    state = trainer.init(trainer.initial_key())
+    trainer.evaluate(trainer.policy_params(state), jax.random.PRNGKey(0))  # as a SAC evaluation does
+    refine_run(trainer, tmp_path, jax.device_get(trainer.policy_params(state)), progress=False, iterations=0)
+    assert (tmp_path / "refined_policy.npz").is_file()
+    assert trainer.evaluate._cache_size() == 1
 
 
 def test_actor_average_is_what_gets_exported(tmp_path):

@@ -36,6 +36,7 @@ import numpy as np
 import tqdm.auto
 import tqdm.std
 from flax import serialization
+from jax.sharding import NamedSharding, PartitionSpec
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
 from quadjax.agents.refine import trainer_refiner
@@ -402,8 +403,13 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     iterations = config.refine.iterations if iterations is None else iterations
     eval_key = jax.random.PRNGKey(config.run.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
+    # SAC's evaluations took the actor replicated over the trainer's devices: placed the same way, the
+    # refinement's run the evaluator SAC compiled (a restored or refined actor would be another program).
+    # With several processes the refinement runs on process 0 alone, off the shared mesh.
+    placement = NamedSharding(trainer.mesh, PartitionSpec()) if distributed.process_count() == 1 else None
 
     def evaluate(params) -> dict:
+        params = params if placement is None else jax.device_put(params, placement)
         return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
 
     def export(path: Path, row: dict, params: Any) -> None:
