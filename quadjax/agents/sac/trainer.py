@@ -9,7 +9,8 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
   program (`lax.scan`), with the state donated so buffers are updated in place;
   `metrics` is a dict of named scalars, logged as they are. SAC's numeric settings
   (`SACSettings`: learning rates, warm-up, the actor average) are values of that
-  program, not constants, so runs that differ only in them share one compiled chunk;
+  program, not constants, so runs that differ only in them lower to one program (compiled once
+  through JAX's persistent compilation cache);
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
   `config.eval.seconds` long, flown by `quadjax.rollout.engine.fly`) with the hover
   check's rmse (`make_evaluator`, which also evaluates actors that another learner
@@ -172,10 +173,6 @@ class Trainer:
     """For a population: `evaluate` of every member at once (parameters and figures with a
     leading member axis); None for a single learner."""
 
-    @functools.cached_property
-    def _settings_on_mesh(self) -> SACSettings:
-        return self.settings.on_mesh(self.mesh)
-
     def chunk(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """One chunk (`state` is donated) and its metrics: `LOSS_METRICS`' means over its updates;
         the chunk's mean reward per step and env (`step_reward`) and of each of its terms (the env's
@@ -183,13 +180,14 @@ class Trainer:
         that ended in it, NaN if none), `episodes` and `crashes` (counts, int32); and
         `first_bad_update`, the update count at the first non-finite loss or parameter in the
         chunk, -1 if none (a signal, not a figure). Averaged or summed over devices."""
-        return self.jit_chunk(state, self._settings_on_mesh)
+        return self.jit_chunk(state, self.settings.on_mesh(self.mesh))
 
     def compiled_chunk(self, state: TrainState) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
         """`chunk`, compiled now for `state`'s shapes (ahead of a run whose processes must not
         compile at different times, `quadjax.runs.distributed`)."""
-        compiled = self.jit_chunk.lower(state, self._settings_on_mesh).compile()
-        return lambda state: compiled(state, self._settings_on_mesh)
+        settings = self.settings.on_mesh(self.mesh)
+        compiled = self.jit_chunk.lower(state, settings).compile()
+        return lambda state: compiled(state, settings)
 
     @property
     def num_devices(self) -> int:
