@@ -1,18 +1,28 @@
 """Fixed-seed figures that a change of layout must leave bit for bit unchanged.
 
-`python tests/pins.py` recomputes them under the tests' XLA settings and rewrites
-tests/data/pins.json (`--default-xla`: under JAX's defaults, as a user's command runs);
-tests/test_pins.py recomputes the hover checks and compares, tests/test_refine.py the short
-run (whose files its refinement test reads too: one training run for both). The figures are
-floats printed by repr, so "equal" means the same bits on this CPU."""
+`python tests/pins.py` recomputes them under the tests' XLA settings and rewrites this
+machine's set in tests/data/pins.json (`--default-xla`: under JAX's defaults, as a user's
+command runs); tests/test_pins.py recomputes the hover checks and compares, tests/test_refine.py
+the short run (whose files its refinement test reads too: one training run for both). The
+figures are floats printed by repr, so "equal" means the same bits.
+
+The last bits depend on the CPU's vector instructions: XLA's CPU compiler and NumPy's kernels
+vectorise sums to the widest registers the CPU has, and a sum taken in another order rounds
+differently. The pins are therefore one set per `machine()` (the architecture and, on x86-64,
+its microarchitecture level: v4 has AVX-512, v3 AVX2 and FMA), each compared bit for bit. On a
+machine whose set is not recorded the figures are compared to each recorded set to
+`UNRECORDED_RTOL`, with a warning that says how to record them."""
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 import os
+import platform
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 PINS = Path(__file__).parent / "data" / "pins.json"
@@ -35,6 +45,62 @@ SHORT_RUN = {
 """A short SAC run with refinement, as dotted overrides of the paper_hover preset."""
 HOVER_SEEDS = 4
 """Seeds of the pinned hover checks (the full check flies 100; 4 keep the test short)."""
+UNRECORDED_RTOL = 1e-4
+"""Relative tolerance on a machine with no recorded set: the x86-64 v3 and v4 sets differ by at
+most 3.1e-5 (paper_hover's 40 s hover check, a closed-loop flight that carries rounding on)."""
+
+
+def machine() -> str:
+    """The key of this machine's pins: `platform.machine()`, and on x86-64 its level (x86_64-v4:
+    AVX-512 F, BW, DQ and VL; x86_64-v3: AVX2 and FMA), as NumPy's CPU dispatch detects it."""
+    arch = platform.machine()
+    if arch not in ("x86_64", "AMD64"):
+        return arch
+    from numpy._core._multiarray_umath import __cpu_features__ as has
+
+    if all(has.get(f) for f in ("AVX512F", "AVX512BW", "AVX512DQ", "AVX512VL")):
+        return "x86_64-v4"
+    return "x86_64-v3" if has.get("AVX2") and has.get("FMA3") else "x86_64"
+
+
+def recorded() -> dict[str, dict]:
+    """Every recorded set of figures, by `machine()`."""
+    return json.loads(PINS.read_text())
+
+
+def check(section: str, got: dict) -> None:
+    """Assert that `got` is this machine's pinned `section` bit for bit or, with no set recorded
+    for this machine, that it matches a recorded set to `UNRECORDED_RTOL` (with a warning)."""
+    sets = recorded()
+    key = machine()
+    if key in sets:
+        assert got == sets[key][section], f"{section}: not the figures pinned for {key}"
+        return
+    mismatches = {name: _mismatches(got, figures[section]) for name, figures in sets.items()}
+    warnings.warn(f"no pins recorded for this machine ({key}): {section} compared to the recorded sets "
+                  f"({', '.join(sets)}) to rtol {UNRECORDED_RTOL}; `python tests/pins.py` records them",
+                  stacklevel=2)
+    assert any(not m for m in mismatches.values()), f"{section} differs from every recorded set: {mismatches}"
+
+
+def _mismatches(got, want, path: str = "") -> list[str]:
+    """Where `got` and `want` (nested dicts and lists of repr strings) differ beyond
+    `UNRECORDED_RTOL`; strings that are not finite floats must be equal."""
+    if isinstance(want, dict):
+        if set(got) != set(want):
+            return [f"{path}: keys {sorted(set(got) ^ set(want))}"]
+        return [m for k in want for m in _mismatches(got[k], want[k], f"{path}/{k}")]
+    if isinstance(want, list):
+        if len(got) != len(want):
+            return [f"{path}: {len(got)} rows, pinned {len(want)}"]
+        return [m for i, (g, w) in enumerate(zip(got, want)) for m in _mismatches(g, w, f"{path}[{i}]")]
+    try:
+        g, w = float(got), float(want)
+    except ValueError:
+        return [] if got == want else [f"{path}: {got!r} != {want!r}"]
+    if math.isfinite(w) and math.isfinite(g) and "." in want:
+        return [] if math.isclose(g, w, rel_tol=UNRECORDED_RTOL, abs_tol=0.0) else [f"{path}: {got} != {want}"]
+    return [] if got == want else [f"{path}: {got!r} != {want!r}"]
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -78,6 +144,7 @@ def compute() -> dict:
 if __name__ == "__main__":
     if "--default-xla" not in sys.argv:  # the tests' XLA settings (conftest.py), so the test compares like with like
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-    figures = compute()
-    PINS.write_text(json.dumps(figures, indent=1) + "\n")
-    print(f"wrote {PINS}", file=sys.stderr)
+    sets = recorded() if PINS.exists() else {}
+    sets[machine()] = compute()
+    PINS.write_text(json.dumps(sets, indent=1) + "\n")
+    print(f"wrote the {machine()} set of {PINS}", file=sys.stderr)

@@ -1,7 +1,6 @@
 """Refinement through the differentiable simulator (quadjax.agents.refine)."""
 
 import csv
-import json
 from pathlib import Path
 
 import jax
@@ -185,7 +184,7 @@ def test_training_with_refinement_writes_the_refined_policy_and_the_pinned_rows(
     flights, every evaluated iterate kept): its metrics and refinement rows are the pinned ones
     bit for bit, and the refinement wrote its best, its last and its evaluated policies."""
     run = tmp_path / "run"
-    assert pins.short_run(run) == json.loads(pins.PINS.read_text())["short_run"]
+    pins.check("short_run", pins.short_run(run))
     with (run / "refine.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [0, 2, 4]
