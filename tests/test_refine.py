@@ -30,7 +30,8 @@ SHIPPED = ROOT / "policies" / "paper_hover.npz"
 SMALL = {"refine.envs": 4, "refine.horizon": 10, "refine.chunk": 2, "refine.transient_envs": 0}
 FRESH = {"refine.transient_envs": 4, "refine.transient_horizon": 30}
 WEIGHTED = {"refine.huber": 0.01, **FRESH, "refine.smoothness": 0.0, "refine.transient_weight": 0.25}
-STRUCTURE = ("envs", "horizon", "chunk", "transient_envs", "transient_horizon", "clip_gradient", "episode_length")
+STRUCTURE = ("envs", "horizon", "chunk", "transient_envs", "transient_horizon", "clip_gradient", "episode_length",
+             "random_phases")
 """The refine fields that are constants of a refiner's programs."""
 
 
@@ -162,6 +163,21 @@ def test_refine_relative_floor_weights_each_vehicle_by_its_own_cost(hover):
             t["transient_squared_error"]), rtol=1e-5)
     with pytest.raises(ValueError, match=r"refine\.relative_floor"):
         base.replace(**{"refine.relative_floor": -1.0}).validate()
+
+
+def test_random_phases_start_the_flights_at_their_own_points_of_their_episodes(hover):
+    """refine.random_phases: each continuing flight starts at its own step of its episode (flown
+    there by the starting policy, which hovers: no flight crashes on the way), not all at step 0."""
+    actor, key = hover.actor, jax.random.PRNGKey(0)
+    assert np.all(np.asarray(hover.refiner().init(actor, key).env_state.pipeline_state.step) == 0)
+    length = 40
+    spread = hover.refiner(**{"refine.random_phases": True, "refine.episode_length": length}).init(actor, key)
+    steps = np.asarray(spread.env_state.pipeline_state.step)
+    assert steps.shape == (4,) and len(set(steps.tolist())) >= 3 and np.all((0 <= steps) & (steps < length))
+    assert not np.any(np.asarray(spread.env_state.info["crashed"]))
+    assert np.all(np.isfinite(np.asarray(spread.env_state.obs)))
+    with pytest.raises(ValueError, match=r"refine\.random_phases"):
+        hover.config.replace(**{"refine.random_phases": 1}).validate()
 
 
 def test_refine_clip_gradient_changes_the_gradient_not_the_flights(hover):

@@ -309,6 +309,11 @@ class RefineConfig:
     """Steps (0.01 s each) back-propagated through per refinement step."""
     episode_length: int = 2000
     """Episode length (steps) of the refinement flights (they continue across steps)."""
+    random_phases: bool = False
+    """Start each continuing flight at its own point of its episode: at the start, flight i is
+    flown (by the starting policy) for a number of steps drawn uniformly from 0 to
+    `episode_length` - 1. With false every flight starts at step 0 together, so the flights end
+    their episodes together and every evaluated iterate was last updated at the same phase."""
     lr: float = 1e-4
     """Adam learning rate of the refinement."""
     grad_clip: float = 1.0
@@ -359,6 +364,7 @@ class RefineConfig:
         need(_is_number(self.smoothness) and math.isfinite(self.smoothness) and self.smoothness >= 0, "smoothness",
              "must be finite and >= 0")
         need(isinstance(self.keep_evaluated, bool), "keep_evaluated", "must be true or false")
+        need(isinstance(self.random_phases, bool), "random_phases", "must be true or false")
         return self
 
 

@@ -188,9 +188,25 @@ def make_refiner(config: TrainConfig, base: QuadrotorEnv, policy: Callable[[Any,
             transient_sq = jnp.mean(tsq)
         return loss, (jax.lax.stop_gradient(final), jnp.mean(sq), jnp.mean(du_abs), transient_sq, costs)
 
+    def spread_phases(actor_params, env_state, key):
+        """Flight i flown by `actor_params` for its first `offsets[i]` steps (uniform in 0 to
+        `episode_length` - 1) and held after: the flights at their own points of their episodes."""
+        offsets = jax.random.randint(key, (r.envs,), 0, r.episode_length)
+
+        def body(state, step):
+            moved = env.step(state, policy(actor_params, state.obs))
+            move = step < offsets
+            return jax.tree.map(lambda new, old: jnp.where(move.reshape(move.shape + (1,) * (new.ndim - 1)), new, old),
+                                moved, state), None
+
+        return jax.lax.scan(body, env_state, jnp.arange(r.episode_length - 1))[0]
+
     def init(actor_params, key: jax.Array) -> RefineState:
         key, reset_key = jax.random.split(key)
         env_state = env.reset(jax.random.split(reset_key, r.envs))
+        if r.random_phases:
+            key, phase_key = jax.random.split(key)
+            env_state = spread_phases(actor_params, env_state, phase_key)
         # Adam's state does not depend on the settings' values.
         return RefineState(actor=actor_params, opt_state=optimizer(RefineSettings.of(config)).init(actor_params),
                            env_state=env_state, iterations=jnp.zeros((), jnp.int32), key=key)
