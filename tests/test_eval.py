@@ -11,7 +11,8 @@ import pytest
 from test_train import tiny_config
 
 from quadjax.inference import Policy
-from quadjax.rollout.engine import Rollout
+from quadjax.rollout import evaluation
+from quadjax.rollout.engine import HostPolicy, Rollout
 from quadjax.rollout.evaluation import Case, hover_check, maneuver_metrics, numpy_controller, run_cases, run_maneuver
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -177,6 +178,28 @@ def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
     assert np.isnan(check["rmse_worst"]) and np.isnan(check["max_err_worst"]) and not check["passed"]
     run = run_cases(numpy_controller(policy), [Case("hover")], seeds=2, duration_s=3.0, record=0)
     assert np.all(np.isnan(run.per_seed["rmse"])) and np.isnan(run.metrics[0]["rmse_worst"])
+
+
+def test_numpy_policies_share_one_compiled_flight_and_each_flies_its_own():
+    """A flight with a NumPy policy (a host callback, which JAX's persistent cache never keeps) is
+    compiled once per task and size: another policy flies the same program, with its own actions."""
+    hover, robust = Policy.load(SHIPPED), Policy.load(ROOT / "policies" / "robust.npz")  # other widths too
+    evaluation._numpy_maneuver_flight.cache_clear()
+    first, other, again = (run_maneuver(p, "hover", 2, duration_s=3.0) for p in (hover, robust, hover))
+    assert evaluation._numpy_maneuver_flight.cache_info()[:2] == (2, 1)  # (hits, misses)
+    assert not np.array_equal(first.pwm, other.pwm)
+    np.testing.assert_array_equal(first.pwm, again.pwm)
+    evaluation._numpy_maneuver_flight.cache_clear()  # the program that flew hover first flies robust as a fresh one
+    np.testing.assert_array_equal(run_maneuver(robust, "hover", 2, duration_s=3.0).pwm, other.pwm)
+
+    evaluation._NUMPY_CASES_FLIGHTS.clear()
+    cases = [Case("hover"), Case("circle_xy", 1.0)]
+    runs = [run_cases(numpy_controller(p), cases, seeds=2, duration_s=3.0) for p in (hover, robust, hover)]
+    assert len(evaluation._NUMPY_CASES_FLIGHTS) == 1 and runs[1].compile_seconds < runs[0].compile_seconds
+    assert not np.array_equal(runs[0].record.pwm, runs[1].record.pwm)
+    np.testing.assert_array_equal(runs[0].record.pwm, runs[2].record.pwm)
+    with pytest.raises(RuntimeError, match="has no NumPy policy"):
+        HostPolicy()(np.zeros((1, 22), np.float32))
 
 
 def test_cli_end_to_end_with_readme(tmp_path, capsys):

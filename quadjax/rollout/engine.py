@@ -17,15 +17,18 @@ refinement and distillation).
 
 A `Controller` may keep memory between steps (`init(n)`, `step(memory, obs) -> (action,
 memory)`); `numpy_controller` wraps a stateless NumPy policy (called once per step on the
-whole batch through `jax.pure_callback`) and `jax_controller` a traceable `fn(obs, key)`.
+whole batch through `jax.pure_callback`, by way of a `HostPolicy`, so that one compiled flight
+serves every NumPy policy) and `jax_controller` a traceable `fn(obs, key)`.
 `rollout(env, policy, key, num_envs, num_steps)` resets `num_envs` episodes and records all
 of them (`Rollout`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Callable, Mapping
+import threading
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Protocol
 
 import jax
@@ -36,7 +39,8 @@ from flax import struct
 from quadjax.sim import trajectories
 from quadjax.task._brax import Env, State
 
-__all__ = ["Rollout", "rollout", "zero_policy", "fly", "Flight", "Controller", "numpy_controller",
+__all__ = ["Rollout", "rollout", "rollout_program", "zero_policy", "fly", "Flight", "Controller", "numpy_controller",
+           "NumpyController", "HostPolicy",
            "jax_controller", "RECORD", "VEHICLE_METRICS", "vehicle_metrics", "record_metrics", "window_rows"]
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
@@ -117,11 +121,42 @@ class Controller(Protocol):
         """Action for each vehicle, and the new memory."""
 
 
-def _numpy_policy_fn(policy: NumpyPolicy) -> Policy:
+class HostPolicy:
+    """The NumPy policy behind a compiled flight's host callback (`jax.pure_callback`).
+
+    The callback calls this object, not a policy, so that one compiled flight serves every NumPy
+    policy flown at its sizes: `with host.flying(policy): ...` puts `policy` in for the calls
+    made inside the block (one flight at a time, under a lock). A compiled program with a host
+    callback is never written to JAX's persistent compilation cache, so without this each
+    evaluation of another policy (a scenario report of three policies, a benchmark's repeated
+    hover checks) compiled the whole flight again."""
+
+    def __init__(self, policy: NumpyPolicy | None = None):
+        self._policy = policy
+        self._lock = threading.RLock()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self._policy is None:
+            raise RuntimeError("this compiled flight has no NumPy policy: call it inside `with host.flying(policy)`")
+        return np.asarray(self._policy(np.asarray(obs)), np.float32)
+
+    @contextlib.contextmanager
+    def flying(self, policy: NumpyPolicy) -> Iterator[None]:
+        """The block's calls of the compiled flight run `policy`."""
+        with self._lock:
+            previous, self._policy = self._policy, policy
+            try:
+                yield
+            finally:
+                self._policy = previous
+
+
+def _numpy_policy_fn(policy: NumpyPolicy | HostPolicy) -> Policy:
+    host = policy if isinstance(policy, HostPolicy) else HostPolicy(policy)
+
     def fn(obs: jax.Array, key: jax.Array) -> jax.Array:
         shape = jax.ShapeDtypeStruct(obs.shape[:-1] + (4,), jnp.float32)
-        return jax.pure_callback(lambda o: np.asarray(policy(np.asarray(o)), np.float32), shape, obs,
-                                 vmap_method="broadcast_all")
+        return jax.pure_callback(host, shape, obs, vmap_method="broadcast_all")
     return fn
 
 
@@ -152,10 +187,25 @@ class _KeyedPolicy:
         return self.fn(obs, self.keys[state[0]]), state + 1
 
 
-def numpy_controller(policy: NumpyPolicy) -> Controller:
+@dataclasses.dataclass(frozen=True)
+class NumpyController:
+    """A stateless NumPy policy obs (N, 22) -> action (N, 4) as a `Controller`, called once per
+    step on the whole batch through `jax.pure_callback`. `quadjax.rollout.evaluation.run_cases`
+    flies every NumPy controller at the same sizes through one compiled program (`HostPolicy`)."""
+
+    policy: NumpyPolicy
+
+    def init(self, num: int) -> jax.Array:
+        return jnp.zeros((num,), jnp.uint32)
+
+    def step(self, state: jax.Array, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return _numpy_policy_fn(self.policy)(obs, jax.random.PRNGKey(0)), state + 1
+
+
+def numpy_controller(policy: NumpyPolicy) -> NumpyController:
     """A stateless NumPy policy obs (N, 22) -> action (N, 4) as a `Controller`,
     called once per step on the whole batch through `jax.pure_callback`."""
-    return _StatelessController(_numpy_policy_fn(policy))
+    return NumpyController(policy)
 
 
 def jax_controller(fn: Policy, seed: int = 0) -> Controller:
@@ -283,19 +333,25 @@ def _accumulate(acc: dict, new: State, active: jax.Array, i: jax.Array, window: 
 def rollout(env: Env, policy: Policy, key: jax.Array, num_envs: int, num_steps: int) -> Rollout:
     """Run `num_envs` episodes of `num_steps` steps (or until each ends) under
     `policy` in one jitted scan (`fly`), recording everything `Rollout` lists."""
-    k_reset, k_policy = jax.random.split(key)
-    reset = jax.vmap(env.reset)
+    return rollout_program(env, policy, num_envs, num_steps)(key)
+
+
+def rollout_program(env: Env, policy: Policy, num_envs: int, num_steps: int) -> Callable[[jax.Array], Rollout]:
+    """`rollout` as a function of its key alone: `rollout_program(...)(key)` is `rollout(..., key, ...)`,
+    and every call runs the one jitted flight (a caller keeps it to fly other keys without a compile)."""
 
     @jax.jit
     def run(k_reset, k_policy):
-        state = reset(jax.random.split(k_reset, num_envs))
+        state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
         controller = _KeyedPolicy(policy, jax.random.split(k_policy, num_steps))
         flight = fly(env, controller, state, num_steps, record=slice(None))
         return flight.record, state.info["failed_rotor"]
 
-    rows, failed = run(k_reset, k_policy)
-    time = jnp.arange(num_steps + 1) * env.params.dt
-    return Rollout(time=time, failed_rotor=failed, **rows)
+    def flown(key: jax.Array) -> Rollout:
+        rows, failed = run(*jax.random.split(key))
+        time = jnp.arange(num_steps + 1) * env.params.dt
+        return Rollout(time=time, failed_rotor=failed, **rows)
+    return flown
 
 
 # -- Metrics -----------------------------------------------------------------------------------

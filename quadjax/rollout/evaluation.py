@@ -24,7 +24,10 @@ error of a bad evaluation request (the suite, the scenarios and their command li
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -36,6 +39,8 @@ import numpy as np
 
 from quadjax.rollout.engine import (
     Controller,
+    HostPolicy,
+    NumpyController,
     NumpyPolicy,
     Rollout,
     _numpy_policy_fn,
@@ -44,6 +49,7 @@ from quadjax.rollout.engine import (
     numpy_controller,
     record_metrics,
     rollout,
+    rollout_program,
     vehicle_metrics,
 )
 from quadjax.sim.params import QuadParams, make_params
@@ -94,9 +100,20 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
         raise ValueError(f"duration_s must be at least one control step ({float(params.dt):g} s), got {duration_s!r}")
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=(maneuver,),
                        wind_range=(wind_level, wind_level), episode_length=steps)
-    env = QuadrotorEnv(config, params)
-    fn = policy if jax_policy else _numpy_policy_fn(policy)
-    return rollout(env, fn, jax.random.PRNGKey(seed), seeds, steps)
+    if jax_policy:
+        return rollout(QuadrotorEnv(config, params), policy, jax.random.PRNGKey(seed), seeds, steps)
+    flown, host = _numpy_maneuver_flight(config, params, seeds, steps)
+    with host.flying(policy):
+        return flown(jax.random.PRNGKey(seed))
+
+
+@functools.lru_cache(maxsize=16)
+def _numpy_maneuver_flight(config: EnvConfig, params: QuadParams, seeds: int,
+                           steps: int) -> tuple[Callable[[jax.Array], Rollout], HostPolicy]:
+    """The compiled flight of `run_maneuver` for NumPy policies, one per task and size: every
+    policy flown there runs the same program (its `HostPolicy` calls the policy of the moment)."""
+    host = HostPolicy()
+    return rollout_program(QuadrotorEnv(config, params), _numpy_policy_fn(host), seeds, steps), host
 
 
 def _window_bounds(maneuver: str, dt: float) -> tuple[int, int | None]:
@@ -299,7 +316,6 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     n_cases = len(cases)
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=("hover",),
                        episode_length=steps)
-    env = QuadrotorEnv(config, base, randomize_params=lambda key, p: p)  # steps with info["params"]
 
     case_of = np.repeat(np.arange(n_cases), seeds)
     vehicles = _stack_params([c.vehicle(base) for c in cases])
@@ -316,6 +332,32 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     starts = jax.tree.map(lambda *xs: jnp.asarray(np.asarray(xs, np.float32))[case_of],
                           *(STARTS[c.start] for c in cases))
 
+    args = (keys, vehicles, kinds, winds, last_row, rotors, starts)
+    t_compile = time.perf_counter()
+    if isinstance(controller, NumpyController):  # one program for every NumPy policy at these sizes
+        compiled, host = _numpy_cases_flight(config, base, steps, first, rec_idx, args)
+        flying = host.flying(controller.policy)
+    else:
+        env = QuadrotorEnv(config, base, randomize_params=_case_params)
+        compiled = _cases_flight(env, controller, steps, first, rec_idx).lower(*args).compile()
+        flying = contextlib.nullcontext()
+    compile_seconds = time.perf_counter() - t_compile
+    with flying:
+        acc, rows, failed = jax.device_get(compiled(*args))
+    per_seed = {name: value.reshape(n_cases, seeds) for name, value in vehicle_metrics(acc).items()}
+    metrics = []
+    for c, case in enumerate(cases):
+        m = summarize_seeds(case.maneuver, {name: value[c] for name, value in per_seed.items()})
+        metrics.append({"case": case.label, **dataclasses.asdict(case), **m})
+    rec = Rollout(time=np.arange(steps + 1) * dt, failed_rotor=np.asarray(failed), **rows)
+    return CaseRun(cases=list(cases), metrics=metrics, per_seed=per_seed, record=rec, record_per_case=record,
+                   seconds=time.perf_counter() - t_start, compile_seconds=compile_seconds)
+
+
+def _cases_flight(env: QuadrotorEnv, controller: Controller, steps: int, first: int, rec_idx: jax.Array) -> Callable:
+    """`run_cases`' jitted flight: reset each vehicle to its case, fly, and keep the metric
+    accumulators and the recorded vehicles' rows (`rec_idx`). `env` steps each vehicle with its
+    own parameters (`info["params"]`, from `reset_to`)."""
     def reset_one(key, vehicle, kind, wind, rotor, start):
         return env.reset_to(key, params=vehicle, failed_rotor=rotor, trajectory_kind=kind, wind_level=wind,
                             start=start)
@@ -325,17 +367,30 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         state = jax.vmap(reset_one)(keys, vehicles, kinds, winds, rotors, starts)
         flight = fly(env, controller, state, steps, record=rec_idx, window=(first, last_row))
         return flight.accumulators, flight.record, state.info["failed_rotor"][rec_idx]
+    return run
 
-    args = (keys, vehicles, kinds, winds, last_row, rotors, starts)
-    t_compile = time.perf_counter()
-    compiled = run.lower(*args).compile()
-    compile_seconds = time.perf_counter() - t_compile
-    acc, rows, failed = jax.device_get(compiled(*args))
-    per_seed = {name: value.reshape(n_cases, seeds) for name, value in vehicle_metrics(acc).items()}
-    metrics = []
-    for c, case in enumerate(cases):
-        m = summarize_seeds(case.maneuver, {name: value[c] for name, value in per_seed.items()})
-        metrics.append({"case": case.label, **dataclasses.asdict(case), **m})
-    rec = Rollout(time=np.arange(steps + 1) * dt, failed_rotor=np.asarray(failed), **rows)
-    return CaseRun(cases=list(cases), metrics=metrics, per_seed=per_seed, record=rec, record_per_case=record,
-                   seconds=time.perf_counter() - t_start, compile_seconds=compile_seconds)
+
+_NUMPY_CASES_FLIGHTS: collections.OrderedDict = collections.OrderedDict()
+"""`_numpy_cases_flight`'s compiled programs, least recently used first (at most 16 kept)."""
+
+
+def _numpy_cases_flight(config: EnvConfig, base: QuadParams, steps: int, first: int, rec_idx: jax.Array,
+                        args: tuple) -> tuple[Any, HostPolicy]:
+    """`_cases_flight` compiled for NumPy policies, once per task, length, recorded rows and
+    argument shapes: every NumPy policy flown there runs this program (its `HostPolicy`)."""
+    key = (config, base, steps, first, tuple(np.asarray(rec_idx).tolist()),
+           tuple((x.shape, x.dtype) for x in jax.tree.leaves(args)))
+    if key not in _NUMPY_CASES_FLIGHTS:
+        host = HostPolicy()
+        env = QuadrotorEnv(config, base, randomize_params=_case_params)
+        run = _cases_flight(env, NumpyController(host), steps, first, rec_idx)
+        _NUMPY_CASES_FLIGHTS[key] = (run.lower(*args).compile(), host)
+        while len(_NUMPY_CASES_FLIGHTS) > 16:
+            _NUMPY_CASES_FLIGHTS.popitem(last=False)
+    _NUMPY_CASES_FLIGHTS.move_to_end(key)
+    return _NUMPY_CASES_FLIGHTS[key]
+
+
+def _case_params(key: jax.Array, params: QuadParams) -> QuadParams:
+    """`run_cases`' env draws no parameters: each vehicle's come with its case (`reset_to`)."""
+    return params
