@@ -376,9 +376,10 @@ def test_the_refinements_evaluations_run_the_evaluator_that_sacs_compiled(tmp_pa
     trainer = make_trainer(tiny_config())
     state = trainer.init(trainer.initial_key())
     trainer.evaluate(trainer.policy_params(state), jax.random.PRNGKey(0))  # as a SAC evaluation does
+    programs = trainer.evaluate._cache_size()  # (other tests' trainers of this config share the evaluator)
     refine_run(trainer, tmp_path, jax.device_get(trainer.policy_params(state)), progress=False, iterations=0)
     assert (tmp_path / "refined_policy.npz").is_file()
-    assert trainer.evaluate._cache_size() == 1
+    assert trainer.evaluate._cache_size() == programs
 
 
 def test_actor_average_is_what_gets_exported(tmp_path):

@@ -243,10 +243,21 @@ def all_finite(tree: Any) -> jax.Array:
 
 
 def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
-    """Build the env, networks and jitted functions for `config` (validated first)."""
-    devices = devices or jax.devices()
+    """Build the env, networks and jitted functions for `config` (validated first).
+
+    The jitted functions of the last few configs are kept: another trainer for the same config
+    and devices in this process (a resumed run, a second run in a notebook) runs the programs
+    the first one traced and compiled. Each call returns its own `Trainer` (its `settings` can be
+    replaced without touching another's)."""
+    devices = tuple(devices or jax.devices())
+    config.validate(num_devices=len(devices))
+    return dataclasses.replace(_built_trainer(config, devices))
+
+
+@functools.lru_cache(maxsize=4)
+def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
+    """`make_trainer`'s work, once per (config, devices)."""
     n_dev = len(devices)
-    config.validate(num_devices=n_dev)
     mesh = Mesh(np.asarray(devices), (AXIS,))
 
     randomizer = config.vehicle.randomizer()
