@@ -56,7 +56,10 @@ def machine() -> str:
     arch = platform.machine()
     if arch not in ("x86_64", "AMD64"):
         return arch
-    from numpy._core._multiarray_umath import __cpu_features__ as has
+    try:  # NumPy's own CPU dispatch table (numpy >= 2)
+        from numpy._core._multiarray_umath import __cpu_features__ as has
+    except ImportError:  # unknown level: compared to the recorded sets with a tolerance
+        return arch
 
     if all(has.get(f) for f in ("AVX512F", "AVX512BW", "AVX512DQ", "AVX512VL")):
         return "x86_64-v4"
