@@ -88,7 +88,7 @@ def check(section: str, got: dict) -> None:
 
 def _mismatches(got, want, path: str = "") -> list[str]:
     """Where `got` and `want` (nested dicts and lists of repr strings) differ beyond
-    `UNRECORDED_RTOL`; strings that are not finite floats must be equal."""
+    `UNRECORDED_RTOL`; strings that are not finite floats (counts, flags, nan) must be equal."""
     if isinstance(want, dict):
         if set(got) != set(want):
             return [f"{path}: keys {sorted(set(got) ^ set(want))}"]
@@ -97,13 +97,23 @@ def _mismatches(got, want, path: str = "") -> list[str]:
         if len(got) != len(want):
             return [f"{path}: {len(got)} rows, pinned {len(want)}"]
         return [m for i, (g, w) in enumerate(zip(got, want)) for m in _mismatches(g, w, f"{path}[{i}]")]
-    try:
-        g, w = float(got), float(want)
-    except ValueError:
-        return [] if got == want else [f"{path}: {got!r} != {want!r}"]
-    if math.isfinite(w) and math.isfinite(g) and "." in want:
-        return [] if math.isclose(g, w, rel_tol=UNRECORDED_RTOL, abs_tol=0.0) else [f"{path}: {got} != {want}"]
+    if _is_float(want) and _is_float(got):
+        close = math.isclose(float(got), float(want), rel_tol=UNRECORDED_RTOL, abs_tol=0.0)
+        return [] if close else [f"{path}: {got} != {want}"]
     return [] if got == want else [f"{path}: {got!r} != {want!r}"]
+
+
+def _is_float(text: str) -> bool:
+    """A finite float that is not an integer count ("0.05", "1e-05"; not "20", "nan", "True")."""
+    try:
+        int(text)
+        return False
+    except ValueError:
+        pass
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

@@ -151,13 +151,16 @@ class HostPolicy:
                 self._policy = previous
 
 
-def _numpy_policy_fn(policy: NumpyPolicy | HostPolicy) -> Policy:
+def _host_actions(policy: NumpyPolicy | HostPolicy, obs: jax.Array) -> jax.Array:
+    """The NumPy policy's actions for `obs` (N, 22), through a host callback to a `HostPolicy`."""
     host = policy if isinstance(policy, HostPolicy) else HostPolicy(policy)
+    shape = jax.ShapeDtypeStruct(obs.shape[:-1] + (4,), jnp.float32)
+    return jax.pure_callback(host, shape, obs, vmap_method="broadcast_all")
 
-    def fn(obs: jax.Array, key: jax.Array) -> jax.Array:
-        shape = jax.ShapeDtypeStruct(obs.shape[:-1] + (4,), jnp.float32)
-        return jax.pure_callback(host, shape, obs, vmap_method="broadcast_all")
-    return fn
+
+def _numpy_policy_fn(policy: NumpyPolicy | HostPolicy) -> Policy:
+    """A NumPy policy as a traceable `fn(obs, key)` (the key is not used)."""
+    return lambda obs, key: _host_actions(policy, obs)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,7 +202,7 @@ class NumpyController:
         return jnp.zeros((num,), jnp.uint32)
 
     def step(self, state: jax.Array, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return _numpy_policy_fn(self.policy)(obs, jax.random.PRNGKey(0)), state + 1
+        return _host_actions(self.policy, obs), state + 1
 
 
 def numpy_controller(policy: NumpyPolicy) -> NumpyController:
