@@ -35,7 +35,8 @@ from quadjax.sim.trajectories import TRAJECTORY_NAMES
 from quadjax.task.env import EnvConfig
 
 __all__ = ["TrainConfig", "RunConfig", "VehicleConfig", "SACConfig", "RefineConfig", "EvalConfig",
-           "TRAIN_TASK", "LEGACY_FIELDS", "flat_to_dotted", "load_preset", "list_presets", "DEFAULT_PRESET"]
+           "TRAIN_TASK", "LEGACY_FIELDS", "flat_to_dotted", "load_preset", "list_presets", "preset_dir",
+           "DEFAULT_PRESET"]
 
 DEFAULT_PRESET = "paper_hover"
 
@@ -567,14 +568,15 @@ def _coerce(cls: type, name: str, value: Any) -> Any:
     return value
 
 
-def _preset_dir() -> Path:
-    # Presets ship as package data (quadjax/presets, mapped from train/ in pyproject).
+def preset_dir() -> Path:
+    """The folder of the training presets: train/ of the repository, installed as the package
+    data quadjax.presets (pyproject maps one to the other)."""
     return Path(str(resources.files("quadjax.presets")))
 
 
 def list_presets() -> list[str]:
     """Names of the presets in train/."""
-    return sorted(p.stem for p in _preset_dir().glob("*.toml"))
+    return sorted(p.stem for p in preset_dir().glob("*.toml"))
 
 
 def load_preset(name: str) -> TrainConfig:
@@ -583,7 +585,7 @@ def load_preset(name: str) -> TrainConfig:
     file's name."""
     path = Path(name)
     if path.suffix != ".toml" or not path.exists():
-        path = _preset_dir() / f"{name}.toml"
+        path = preset_dir() / f"{name}.toml"
         if not path.exists():
             raise ValueError(f"unknown preset {name!r}; available presets: {list_presets()}")
     values = tomllib.loads(path.read_text())

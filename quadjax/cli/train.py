@@ -5,13 +5,22 @@
     python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
     python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
     python -m quadjax.train --run-dir runs/two --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0
+    python -m quadjax.train --preset robust --dry-run        # a pipeline preset: its stages' commands
 
 (also `quadjax train` and `python -m quadjax.cli.train`). The starting config is a preset
 (`--preset`, default paper_hover), a run's config.json (`--config`) or, with `--resume`,
 the interrupted run's own; every field of `quadjax.agents.config.TrainConfig` can then be
 set by its dotted, dashed path (`--sac.num-envs 512`, `--task.failed-rotors 1 2`,
 `--run.no-tensorboard`; tuples as separate words). `--help` lists them, each with its type
-and the starting config's value (`--preset tracking --help`: tracking's).
+and the starting config's value (`--preset tracking --help`: tracking's). `--dry-run`
+prints the resolved config and exits.
+
+A preset with a pipeline file, `train/pipelines/NAME.toml` (`robust`), is made by several
+commands in a row rather than one SAC run: DAgger, then refinement stages
+(`quadjax.runs.pipeline`). `--preset robust` runs its stages one after the other into the run
+directory, `--resume` goes on from the first unfinished stage, `--dry-run` prints their
+commands; `--config FILE.toml` runs a pipeline file of your own. A pipeline's settings are its
+stages' own, so it takes no field overrides.
 
 Each run writes to its own directory (`quadjax.runs.training`): `config.json` (the resolved
 config, nested; `--config` takes it back), `metrics.csv` (one row per chunk), TensorBoard
@@ -33,6 +42,7 @@ import argparse
 import json
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
@@ -41,9 +51,10 @@ from quadjax.policy.runtime import Policy
 from quadjax.rollout.evaluation import hover_check
 from quadjax.runs import distributed
 from quadjax.runs.checkpoint import CheckpointError
+from quadjax.runs.pipeline import PIPELINE_COPY, is_pipeline, load_pipeline, pipeline_file, run_pipeline, stages
 from quadjax.runs.training import TrainingDiverged, train
 
-__all__ = ["build_parser", "load_start", "parse_config", "main", "summary", "held_out_check"]
+__all__ = ["build_parser", "load_start", "pipeline_source", "parse_config", "main", "summary", "held_out_check"]
 
 PROG = "python -m quadjax.train"
 
@@ -66,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="at the end of a run evaluated on the hover, fly the policy it prints through "
                              "quadjax.inference on the SPEC hover check (100 seeds, 40 s; other starts than the "
                              "evaluations that chose it) and write hover_check.json (default: on)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="print the resolved config (a pipeline: its stages' commands) and exit")
     multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
                                       "same command with its own --process-id and the same --run-dir)")
     multi.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
@@ -89,17 +102,77 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
     return load_preset(args.preset or DEFAULT_PRESET)
 
 
+def pipeline_source(args: argparse.Namespace) -> Path | None:
+    """The pipeline file the command runs: `--preset NAME` with a train/pipelines/NAME.toml, a
+    `--config` TOML file that lists stages, or the copy in a pipeline run's `--resume` directory;
+    None for a training run."""
+    if args.resume:
+        copy = Path(args.resume) / PIPELINE_COPY
+        return copy if copy.is_file() else None
+    if args.config:
+        path = Path(args.config)
+        if path.suffix == ".toml" and path.is_file():
+            try:
+                return path if is_pipeline(tomllib.loads(path.read_text())) else None
+            except tomllib.TOMLDecodeError as err:
+                raise ValueError(f"--config {path}: {err}") from None
+        return None
+    return pipeline_file(args.preset or DEFAULT_PRESET)
+
+
+def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parser: argparse.ArgumentParser) -> int:
+    """`python -m quadjax.train` on a pipeline: its stages, one after the other (or their commands)."""
+    wants_help = any(a in ("-h", "--help") for a in rest)
+    if rest and not wants_help:
+        raise ValueError(f"{source} is a pipeline: its settings are its stages' own, so it takes no field overrides "
+                         f"({' '.join(rest)}); copy the file, change it, and pass --config COPY")
+    if args.num_processes > 1 or args.coordinator:
+        raise ValueError(f"{source} is a pipeline: its stages run one process each (no --coordinator)")
+    if args.resume:
+        run_dir = Path(args.resume)
+    elif args.run_dir:
+        run_dir = Path(args.run_dir)
+    else:
+        name = args.preset or Path(source).stem
+        root = load_preset(name).run.run_root if args.preset or not args.config else "runs"
+        run_dir = Path(root) / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    if wants_help or args.dry_run:
+        if wants_help:
+            parser.print_help()
+            print(f"\n{source} is a pipeline of stages, each a `python -m quadjax TOOL` command:")
+        for stage in stages(load_pipeline(source), run_dir, args.progress):
+            print(f"{stage.name}: {stage.shell()}")
+        return 0
+    print(f"pipeline {source}: run directory {run_dir}" + (" (resumed)" if args.resume else ""), flush=True)
+    try:
+        result = run_pipeline(source, run_dir, resume=bool(args.resume), progress=args.progress,
+                              echo=lambda line: print(line, flush=True))
+    except RuntimeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"run directory: {run_dir}\npolicy to fly: {result}\nstage log: {run_dir / 'pipeline.csv'}\n"
+          f"its figures: python -m quadjax scenarios --policy {run_dir.name}={result} --out {run_dir / 'scenarios'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run `python -m quadjax.train`; returns the exit status (2: a bad argument or input)."""
+    """Run `python -m quadjax.train`; returns the exit status (2: a bad argument or input, 1: a
+    pipeline stage that failed)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args, rest = parser.parse_known_args(argv)
     wants_help = any(a in ("-h", "--help") for a in rest)
     try:
+        source = pipeline_source(args)
+        if source is not None:
+            return _run_pipeline(args, source, rest, parser)
         start = load_start(args)
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
         config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        if args.dry_run:
+            print(json.dumps(config.to_dict(), indent=2))
+            return 0
         distributed.use_cpu_devices(config.run.cpu_devices)  # before JAX starts; a resumed run's own
         if args.num_processes > 1 or args.coordinator:
             if not args.coordinator:

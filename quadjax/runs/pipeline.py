@@ -1,0 +1,268 @@
+"""Staged pipelines: a policy made by several commands in a row (DAgger, then refinement stages),
+written as data and run by one command, `python -m quadjax.train --preset NAME`.
+
+A preset NAME is a pipeline when `train/pipelines/NAME.toml` exists (`robust`: how
+`policies/robust.npz` was made). The file's format:
+- `result`: the file the pipeline hands on (the policy to fly), "{out}" standing for the run
+  directory;
+- `[sets.NAME]`: field overrides shared by stages, by dotted path (`"refine.lr" = "5e-5"` runs
+  as `--refine.lr 5e-5`); a stage's `sets` lists the ones it takes, in order, and its own
+  `set` comes after them (a field it names again takes the stage's value). Values are strings,
+  as on a command line; an array is one word per item (a tuple field);
+- `[vehicles]`: short names for vehicle labels (the scenario report's labels). In an array
+  value each name of this table stands for its label(s), and "@STAGE" for that stage's whole
+  `vehicle.focus` list;
+- `[[stage]]`: `name`, `tool` (a `python -m quadjax` command: train, distill or refine), `args`
+  (its flags before the overrides, in order; true: a flag without a value), `sets`, `set`.
+
+Each stage runs as its own process, `python -m quadjax TOOL ...`, in the stage's own folder
+of the run directory. The run directory keeps a copy of the pipeline file (`pipeline.toml`)
+and a log of the stages (`pipeline.csv`: name, status, seconds, command); a run stopped at any
+point (a failed stage, an interrupt) goes on from its first unfinished stage with
+`python -m quadjax.train --resume RUN_DIR`, with every finished stage's files kept. At the end
+the refinement stages' logs are gathered into `stage_logs.csv`, one row per logged
+iteration with the stage in a first `stage` column.
+"""
+
+from __future__ import annotations
+
+import csv
+import shlex
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from quadjax.agents.config import list_presets, preset_dir
+
+__all__ = ["STAGE_TOOLS", "Stage", "pipeline_file", "is_pipeline", "load_pipeline", "stages", "run_pipeline",
+           "run_stage", "merge_logs", "pipeline_presets", "PIPELINE_COPY", "PIPELINE_LOG"]
+
+STAGE_TOOLS = ("train", "distill", "refine")
+"""The commands a stage may run (`python -m quadjax TOOL`)."""
+
+_BAR_TOOLS = ("train", "refine")
+"""The stage tools that draw a progress bar (`--no-progress` turns it off)."""
+
+PIPELINE_COPY = "pipeline.toml"
+"""The pipeline file's copy in a run directory: what `--resume` runs."""
+
+PIPELINE_LOG = "pipeline.csv"
+"""The stages' log in a run directory: one row per stage run (name, status, seconds, command)."""
+
+_KEYS = {"result", "sets", "vehicles", "stage"}
+_STAGE_KEYS = {"name", "tool", "args", "sets", "set"}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One command of a pipeline: its name, the `python -m quadjax` tool, and the tool's argv."""
+
+    name: str
+    tool: str
+    argv: tuple[str, ...]
+
+    def command(self) -> list[str]:
+        """The stage's process: this interpreter running `python -m quadjax TOOL ARGV`."""
+        return [sys.executable, "-m", "quadjax", self.tool, *self.argv]
+
+    def shell(self) -> str:
+        """The stage's command as a user would type it: `python -m quadjax TOOL ARGV`."""
+        return shlex.join(["python", "-m", "quadjax", self.tool, *self.argv])
+
+
+def pipeline_file(preset: str) -> Path | None:
+    """`train/pipelines/PRESET.toml` when the preset is made by a pipeline, else None."""
+    path = preset_dir() / "pipelines" / f"{preset}.toml"
+    return path if path.is_file() else None
+
+
+def is_pipeline(values: Mapping[str, Any]) -> bool:
+    """Whether a parsed TOML file is a pipeline (it lists stages) rather than a training config."""
+    return "stage" in values
+
+
+def load_pipeline(path: str | Path) -> dict[str, Any]:
+    """The pipeline file at `path`, checked: ValueError naming the first problem (an unknown key
+    or tool, a stage without a name, a name given twice, a shared set that is not defined)."""
+    path = Path(path)
+    try:
+        pipeline = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"pipeline {path}: {err}") from None
+    where = f"pipeline {path}"
+    unknown = sorted(set(pipeline) - _KEYS)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; a pipeline has {sorted(_KEYS)}")
+    if not isinstance(pipeline.get("stage"), list) or not pipeline["stage"]:
+        raise ValueError(f"{where}: no [[stage]] tables")
+    if not isinstance(pipeline.get("result"), str):
+        raise ValueError(f"{where}: `result` (the path of the policy it hands on, with {{out}}) is missing")
+    names: list[str] = []
+    for i, stage in enumerate(pipeline["stage"], start=1):
+        name = stage.get("name")
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{where}: stage {i} has no name")
+        if name in names:
+            raise ValueError(f"{where}: two stages are named {name!r}")
+        names.append(name)
+        bad = sorted(set(stage) - _STAGE_KEYS)
+        if bad:
+            raise ValueError(f"{where}: stage {name}: unknown key(s) {bad}; a stage has {sorted(_STAGE_KEYS)}")
+        if stage.get("tool") not in STAGE_TOOLS:
+            raise ValueError(f"{where}: stage {name}: tool {stage.get('tool')!r} is not one of {STAGE_TOOLS}")
+        missing = [s for s in stage.get("sets", []) if s not in pipeline.get("sets", {})]
+        if missing:
+            raise ValueError(f"{where}: stage {name}: no [sets.{missing[0]}] table")
+    return pipeline
+
+
+def _expand(items: list, vehicles: Mapping[str, Any], lists: Mapping[str, list[str]]) -> list[str]:
+    """An array value with its short names ([vehicles]) and "@STAGE" references replaced."""
+    out: list[str] = []
+    for item in items:
+        if item.startswith("@"):
+            if item[1:] not in lists:
+                raise ValueError(f"{item}: no earlier stage of that name sets vehicle.focus")
+            out += lists[item[1:]]
+        elif item in vehicles:
+            named = vehicles[item]
+            out += _expand(named if isinstance(named, list) else [named], vehicles, lists)
+        else:
+            out.append(item)
+    return out
+
+
+def stages(pipeline: Mapping[str, Any], out: str | Path, progress: bool = True) -> list[Stage]:
+    """Every stage of `pipeline` (from `load_pipeline`) as the command it runs, in order, with
+    "{out}" replaced by the run directory `out` (and `--no-progress` where a stage would draw a
+    progress bar and `progress` is off)."""
+    root = str(out)
+    vehicles, lists, result = pipeline.get("vehicles", {}), {}, []
+    for stage in pipeline["stage"]:
+        argv: list[str] = []
+        for flag, value in stage.get("args", {}).items():
+            if value is True:
+                argv.append(f"--{flag}")
+            else:
+                argv += [f"--{flag}", str(value).replace("{out}", root)]
+        overrides: dict[str, Any] = {}
+        for name in stage.get("sets", []):
+            overrides.update(pipeline["sets"][name])
+        overrides.update(stage.get("set", {}))
+        for field, value in overrides.items():
+            flag = "--" + field.replace("_", "-")  # the commands' flags: --refine.transient-envs
+            if isinstance(value, list):
+                value = _expand(value, vehicles, lists)
+                if field == "vehicle.focus":
+                    lists[stage["name"]] = value
+                argv += [flag, *value]
+            else:
+                argv += [flag, str(value)]
+        if not progress and stage["tool"] in _BAR_TOOLS:
+            argv.append("--no-progress")
+        result.append(Stage(stage["name"], stage["tool"], tuple(argv)))
+    return result
+
+
+def run_stage(stage: Stage) -> int:
+    """Run one stage as its own process; its exit status."""
+    return subprocess.run(stage.command()).returncode
+
+
+def _finished(run_dir: Path) -> set[str]:
+    """The stages the run directory's log records as done."""
+    log = run_dir / PIPELINE_LOG
+    if not log.is_file():
+        return set()
+    with open(log, newline="") as f:
+        return {row["stage"] for row in csv.DictReader(f) if row["status"] == "done"}
+
+
+def _log(run_dir: Path, stage: Stage, status: str, seconds: float) -> None:
+    log = run_dir / PIPELINE_LOG
+    new = not log.is_file()
+    with open(log, "a", newline="") as f:
+        writer = csv.writer(f)
+        if new:
+            writer.writerow(["stage", "status", "seconds", "command"])
+        writer.writerow([stage.name, status, f"{seconds:.1f}", stage.shell()])
+
+
+def run_pipeline(source: str | Path | None, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
+                 launch: Callable[[Stage], int] = run_stage, echo: Callable[[str], None] = print) -> Path:
+    """Run the pipeline file `source` into `run_dir`, stage by stage, and return the path of its
+    result. With `resume`, `source` is ignored: the run directory's own copy runs, from its first
+    stage not logged as done. `progress`: the stages' progress bars. A stage that fails stops
+    the run (RuntimeError saying how to go on); the stages before it keep their files. `launch`
+    runs one stage and returns its exit status."""
+    run_dir = Path(run_dir)
+    copy = run_dir / PIPELINE_COPY
+    if resume:
+        if not copy.is_file():
+            raise ValueError(f"{run_dir} is not a pipeline run directory (no {PIPELINE_COPY})")
+        text = copy.read_text()
+    else:
+        if copy.exists():
+            raise ValueError(f"{run_dir} already holds a pipeline run; resume it with --resume {run_dir}")
+        load_pipeline(source)
+        text = Path(source).read_text()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        copy.write_text(text)
+    pipeline = load_pipeline(copy)
+    todo = stages(pipeline, run_dir, progress)
+    done = _finished(run_dir)
+    for i, stage in enumerate(todo, start=1):
+        if stage.name in done:
+            echo(f"[{i}/{len(todo)}] {stage.name}: done before, kept")
+            continue
+        echo(f"[{i}/{len(todo)}] {stage.name}: {stage.shell()}")
+        t0 = time.perf_counter()
+        try:
+            status = launch(stage)
+        except KeyboardInterrupt:
+            _log(run_dir, stage, "interrupted", time.perf_counter() - t0)
+            raise
+        _log(run_dir, stage, "done" if status == 0 else f"failed ({status})", time.perf_counter() - t0)
+        if status != 0:
+            raise RuntimeError(f"stage {stage.name} failed (exit status {status}); the stages before it are kept: "
+                               f"go on from it with `python -m quadjax.train --resume {run_dir}`")
+    logs = [(s.name.removeprefix("stage"), run_dir / s.name / "refine.csv") for s in todo if s.tool == "refine"]
+    logs = [(label, path) for label, path in logs if path.is_file()]
+    if logs:
+        echo(f"stage logs: {merge_logs(logs, run_dir / 'stage_logs.csv')}")
+    result = Path(pipeline["result"].replace("{out}", str(run_dir)))
+    if not result.is_file():
+        raise RuntimeError(f"every stage ran but the pipeline's result {result} is missing")
+    return result
+
+
+def merge_logs(parts: Iterable[tuple[str, Path]], dest: str | Path) -> Path:
+    """Write the CSV logs `parts` ((stage label, path) pairs, in order) as one CSV with the stage
+    label in a first `stage` column; every part must have the same header. Values are copied
+    as text, unchanged."""
+    header, rows = None, []
+    for label, path in parts:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            head = next(reader)
+            if header is not None and head != header:
+                raise ValueError(f"{path}: columns {head} differ from the first log's {header}")
+            header = head
+            rows += [[label, *row] for row in reader]
+    if header is None:
+        raise ValueError("no logs to merge")
+    with open(dest, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["stage", *header])
+        writer.writerows(rows)
+    return Path(dest)
+
+
+def pipeline_presets() -> list[str]:
+    """The presets made by a pipeline (those of `list_presets` with a train/pipelines/ file)."""
+    return [name for name in list_presets() if pipeline_file(name) is not None]

@@ -1,0 +1,158 @@
+"""Pipeline presets (`quadjax.runs.pipeline`): the robust preset's thirty commands are valid
+commands of their tools, and a pipeline runs its stages in order, stops at a failure or an
+interrupt with the finished stages kept, and resumes from the first unfinished one."""
+
+import csv
+import importlib
+from pathlib import Path
+
+import pytest
+
+from quadjax.agents.config import load_preset
+from quadjax.agents.distill import DistillConfig
+from quadjax.cli import train as train_cli
+from quadjax.cli._tyro import parse_config, parse_options
+from quadjax.runs.pipeline import PIPELINE_LOG, load_pipeline, pipeline_file, run_pipeline, stages
+
+TINY = """
+result = "{out}/second/refine_last_policy.npz"
+
+[sets.shared]
+"refine.lr" = "1e-4"
+"refine.chunk" = "10"
+
+[vehicles]
+light = "mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5"
+pair = ["light", "mass1"]
+
+[[stage]]
+name = "first"
+tool = "distill"
+args = { teacher = "baseline", preset = "robust", out = "{out}/first" }
+
+[[stage]]
+name = "second"
+tool = "refine"
+args = { policy = "{out}/first/distilled_policy.npz", preset = "robust", iterations = "20", out = "{out}/second" }
+sets = ["shared"]
+set = { "refine.lr" = "5e-5", "vehicle.focus" = ["pair", "light"] }
+"""
+
+
+def _log(run_dir: Path) -> list[tuple[str, str]]:
+    with open(run_dir / PIPELINE_LOG, newline="") as f:
+        return [(row["stage"], row["status"]) for row in csv.DictReader(f)]
+
+
+def test_every_stage_of_the_robust_pipeline_is_a_valid_command_of_its_tool(tmp_path):
+    """Each of the thirty commands parses with its tool's own parsers (every flag a field of the
+    task config or the tool's options, every value of its field's type, the config valid), and
+    each stage starts from a file the stage before it writes."""
+    source = pipeline_file("robust")
+    assert source is not None and source.parent.name == "pipelines"
+    todo = stages(load_pipeline(source), tmp_path)
+    assert [s.name for s in todo] == ["distill", *(f"stage{i}" for i in range(1, 30))]
+    written = {}
+    for stage in todo:
+        module = importlib.import_module(f"quadjax.cli.{stage.tool}")
+        args, rest = module.build_parser().parse_known_args(list(stage.argv))
+        base = load_preset(args.preset)
+        if stage.tool == "distill":
+            _, options = parse_options(base, rest, module.PROG, "", module.GROUPS, {"distill": DistillConfig()})
+            assert options["distill"].iterations == 30000
+            written[stage.name] = [Path(args.out) / "distilled_policy.npz"]
+        else:
+            config = parse_config(base, rest, module.PROG, "", module.GROUPS)
+            assert config.refine.horizon in (300, 1000) and args.iterations >= 30
+            assert Path(args.policy) in sum(written.values(), []), f"{stage.name} starts from {args.policy}"
+            assert Path(args.out) == tmp_path / stage.name
+            written[stage.name] = [Path(args.out) / "refined_policy.npz", Path(args.out) / "refine_last_policy.npz"]
+    assert Path(load_pipeline(source)["result"].replace("{out}", str(tmp_path))) in written["stage29"]
+
+
+def test_a_pipeline_expands_its_sets_and_vehicle_names_in_order(tmp_path):
+    source = tmp_path / "tiny.toml"
+    source.write_text(TINY)
+    first, second = stages(load_pipeline(source), tmp_path / "run", progress=False)
+    assert first.argv == ("--teacher", "baseline", "--preset", "robust", "--out", str(tmp_path / "run/first"))
+    light = "mass0.8_inertia1.2_kT0.8_kQ1.2_tau1.3_kyaw0.5"
+    assert second.argv == ("--policy", str(tmp_path / "run/first/distilled_policy.npz"), "--preset", "robust",
+                           "--iterations", "20", "--out", str(tmp_path / "run/second"),
+                           "--refine.lr", "5e-5", "--refine.chunk", "10", "--vehicle.focus", light, "mass1", light,
+                           "--no-progress")
+    assert second.shell().startswith("python -m quadjax refine --policy ")
+
+
+def test_a_pipeline_stops_at_a_failed_or_interrupted_stage_and_resumes_from_it(tmp_path):
+    """The finished stages' files and log rows are kept; `--resume` (resume=True) runs the run
+    directory's own copy of the file from the first stage not logged as done."""
+    source, run_dir = tmp_path / "tiny.toml", tmp_path / "run"
+    source.write_text(TINY)
+    ran: list[str] = []
+
+    def launch(outcome):
+        def run(stage):
+            ran.append(stage.name)
+            result = outcome(stage)
+            if result == 0:
+                out = Path(stage.argv[stage.argv.index("--out") + 1])
+                out.mkdir(parents=True, exist_ok=True)
+                name = "distilled_policy.npz" if stage.tool == "distill" else "refine_last_policy.npz"
+                (out / name).write_text("x")
+                if stage.tool == "refine":
+                    (out / "refine.csv").write_text("iteration,loss\n0,1.5\n10,1.25\n")
+            return result
+        return run
+
+    with pytest.raises(RuntimeError, match="stage second failed .* --resume"):
+        run_pipeline(source, run_dir, launch=launch(lambda s: 3 if s.name == "second" else 0), echo=lambda _: None)
+    assert ran == ["first", "second"] and _log(run_dir) == [("first", "done"), ("second", "failed (3)")]
+    assert (run_dir / "first" / "distilled_policy.npz").exists() and (run_dir / "pipeline.toml").read_text() == TINY
+
+    def interrupt(stage):
+        raise KeyboardInterrupt
+
+    source.write_text("this file is not read on a resume")
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(None, run_dir, resume=True, launch=launch(interrupt), echo=lambda _: None)
+    assert _log(run_dir)[-1] == ("second", "interrupted")
+
+    ran.clear()
+    result = run_pipeline(None, run_dir, resume=True, launch=launch(lambda s: 0), echo=lambda _: None)
+    assert ran == ["second"] and result == run_dir / "second" / "refine_last_policy.npz"
+    assert _log(run_dir)[-1] == ("second", "done")
+    with open(run_dir / "stage_logs.csv", newline="") as f:
+        assert list(csv.reader(f)) == [["stage", "iteration", "loss"], ["second", "0", "1.5"], ["second", "10", "1.25"]]
+    source.write_text(TINY)
+    with pytest.raises(ValueError, match="already holds a pipeline run"):
+        run_pipeline(source, run_dir, launch=launch(lambda s: 0))
+
+
+@pytest.mark.parametrize("bad, named", [
+    ('result = "{out}/x.npz"\n[[stage]]\nname = "a"\ntool = "trian"\n', "tool 'trian' is not one of"),
+    ('result = "{out}/x.npz"\n[[stage]]\nname = "a"\ntool = "refine"\nsets = ["nope"]\n', r"no \[sets.nope\]"),
+    ('[[stage]]\nname = "a"\ntool = "refine"\n', "`result`"),
+    ('result = "x"\nstages = 3\n[[stage]]\nname = "a"\ntool = "refine"\n', r"unknown key\(s\) \['stages'\]"),
+    ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\n[[stage]]\nname = "a"\ntool = "refine"\n', "two stages"),
+])
+def test_a_bad_pipeline_file_is_an_error_that_names_the_problem(tmp_path, capsys, bad, named):
+    path = tmp_path / "bad.toml"
+    path.write_text(bad)
+    with pytest.raises(ValueError, match=named):
+        load_pipeline(path)
+    if "stage" in bad:  # the training command takes a file with stages as a pipeline, and refuses it
+        assert train_cli.main(["--config", str(path), "--dry-run"]) == 2
+        assert "error:" in capsys.readouterr().err
+
+
+def test_the_train_command_runs_a_pipeline_preset_and_refuses_overrides(tmp_path, capsys):
+    assert train_cli.main(["--preset", "robust", "--run-dir", str(tmp_path / "r"), "--dry-run"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 30 and lines[0].startswith("distill: python -m quadjax distill --teacher baseline")
+    assert f"--out {tmp_path / 'r' / 'stage29'}" in lines[-1]
+    assert train_cli.main(["--preset", "robust", "--run.seed", "1"]) == 2
+    assert "takes no field overrides (--run.seed 1)" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    # a training preset is not a pipeline: --dry-run prints its resolved config
+    assert train_cli.main(["--preset", "quick", "--run.seed", "4", "--dry-run"]) == 0
+    assert '"seed": 4' in capsys.readouterr().out
