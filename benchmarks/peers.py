@@ -237,12 +237,14 @@ def _run_brax(spec: dict, clock: _Clock) -> None:
     original = acting.Evaluator.run_evaluation
 
     def run_evaluation(self, policy_params, training_metrics, aggregate_episodes=True):
-        # Brax calls this after every epoch with the current (normaliser, policy) params.
+        # Brax calls this before training and after every epoch with the current (normaliser,
+        # policy) params. Its evaluation of the untrained policy is skipped: it is off the clock
+        # like the others, and its params compile Brax's evaluator a second time.
+        if not training_metrics:
+            return {}
         t = time.perf_counter()
         out = original(self, policy_params, training_metrics, aggregate_episodes)
         clock.exclude(time.perf_counter() - t)  # Brax's own evaluation is not training time
-        if not training_metrics:  # the evaluation before training
-            return out
         seen["epochs"].append(time.perf_counter() - seen["t"])
         seen["metrics"] = {k: float(v) for k, v in {**training_metrics, **out}.items()
                            if k in ("training/critic_loss", "training/actor_loss", "training/alpha",

@@ -150,6 +150,9 @@ def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parse
     except RuntimeError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"interrupted; the finished stages are kept: go on with {PROG} --resume {run_dir}", file=sys.stderr)
+        return 130
     print(f"run directory: {run_dir}\npolicy to fly: {result}\nstage log: {run_dir / 'pipeline.csv'}\n"
           f"its figures: python -m quadjax scenarios --policy {run_dir.name}={result} --out {run_dir / 'scenarios'}")
     return 0
