@@ -230,7 +230,8 @@ def run_pipeline(source: str | Path | None, run_dir: str | Path, *, resume: bool
         _log(run_dir, stage, "done" if status == 0 else f"failed ({status})", time.perf_counter() - t0)
         if status != 0:
             raise RuntimeError(f"stage {stage.name} failed (exit status {status}); the stages before it are kept: "
-                               f"go on from it with `python -m quadjax.train --resume {run_dir}`")
+                               f"go on from it with `python -m quadjax.train --resume {run_dir}`, which runs "
+                               f"{copy} (to change a stage, edit it there)")
     logs = [(s.name.removeprefix("stage"), run_dir / s.name / "refine.csv") for s in todo if s.tool == "refine"]
     logs = [(label, path) for label, path in logs if path.is_file()]
     if logs:
