@@ -49,9 +49,8 @@ from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, loa
 from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy
 from quadjax.rollout.evaluation import hover_check
-from quadjax.runs import distributed
+from quadjax.runs import distributed, pipeline
 from quadjax.runs.checkpoint import CheckpointError
-from quadjax.runs.pipeline import PIPELINE_COPY, is_pipeline, load_pipeline, pipeline_file, run_pipeline, stages
 from quadjax.runs.training import TrainingDiverged, train
 
 __all__ = ["build_parser", "load_start", "pipeline_source", "parse_config", "main", "summary", "held_out_check"]
@@ -65,8 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, add_help=False, allow_abbrev=False)
     parser._optionals.title = "the starting config and the run"
     start = parser.add_mutually_exclusive_group()
+    piped = pipeline.pipeline_presets()
     start.add_argument("--preset", help=f"training preset in train/ ({', '.join(list_presets())}; "
-                       f"default {DEFAULT_PRESET})")
+                       f"default {DEFAULT_PRESET}" + (f"; {', '.join(piped)}: a pipeline of stages, "
+                                                      "train/pipelines/" if piped else "") + ")")
     start.add_argument("--config", metavar="FILE", help="a run's config.json (or a preset-style TOML file)")
     start.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint, "
                        "on its own config.json")
@@ -107,17 +108,17 @@ def pipeline_source(args: argparse.Namespace) -> Path | None:
     `--config` TOML file that lists stages, or the copy in a pipeline run's `--resume` directory;
     None for a training run."""
     if args.resume:
-        copy = Path(args.resume) / PIPELINE_COPY
+        copy = Path(args.resume) / pipeline.PIPELINE_COPY
         return copy if copy.is_file() else None
     if args.config:
         path = Path(args.config)
         if path.suffix == ".toml" and path.is_file():
             try:
-                return path if is_pipeline(tomllib.loads(path.read_text())) else None
+                return path if pipeline.is_pipeline(tomllib.loads(path.read_text())) else None
             except tomllib.TOMLDecodeError as err:
                 raise ValueError(f"--config {path}: {err}") from None
         return None
-    return pipeline_file(args.preset or DEFAULT_PRESET)
+    return pipeline.pipeline_file(args.preset or DEFAULT_PRESET)
 
 
 def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parser: argparse.ArgumentParser) -> int:
@@ -140,12 +141,12 @@ def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parse
         if wants_help:
             parser.print_help()
             print(f"\n{source} is a pipeline of stages, each a `python -m quadjax TOOL` command:")
-        for stage in stages(load_pipeline(source), run_dir, args.progress):
+        for stage in pipeline.stages(pipeline.load_pipeline(source), run_dir, args.progress):
             print(f"{stage.name}: {stage.shell()}")
         return 0
     print(f"pipeline {source}: run directory {run_dir}" + (" (resumed)" if args.resume else ""), flush=True)
     try:
-        result = run_pipeline(source, run_dir, resume=bool(args.resume), progress=args.progress,
+        result = pipeline.run_pipeline(source, run_dir, resume=bool(args.resume), progress=args.progress,
                               echo=lambda line: print(line, flush=True))
     except RuntimeError as err:
         print(f"error: {err}", file=sys.stderr)
