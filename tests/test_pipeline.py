@@ -12,7 +12,7 @@ from quadjax.agents.config import load_preset
 from quadjax.agents.distill import DistillConfig
 from quadjax.cli import train as train_cli
 from quadjax.cli._tyro import parse_config, parse_options
-from quadjax.runs.pipeline import PIPELINE_LOG, load_pipeline, pipeline_file, run_pipeline, stages
+from quadjax.runs.pipeline import PIPELINE_LOG, Stage, load_pipeline, merge_logs, pipeline_file, run_pipeline, stages
 
 TINY = """
 result = "{out}/second/refine_last_policy.npz"
@@ -134,15 +134,21 @@ def test_a_pipeline_stops_at_a_failed_or_interrupted_stage_and_resumes_from_it(t
     ('[[stage]]\nname = "a"\ntool = "refine"\n', "`result`"),
     ('result = "x"\nstages = 3\n[[stage]]\nname = "a"\ntool = "refine"\n', r"unknown key\(s\) \['stages'\]"),
     ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\n[[stage]]\nname = "a"\ntool = "refine"\n', "two stages"),
+    ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nset = { "vehicle.corner_high" = [0.2, 0.8] }\n',
+     r"stage a: set: vehicle.corner_high = \[0.2, 0.8\]: write values as strings"),
+    ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nsets = "common"\n', "sets must be an array"),
+    ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nargs = { iterations = 3 }\n', "args must be a table"),
+    ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nset = { "vehicle.focus" = ["@b"] }\n',
+     "stage a: vehicle.focus: @b: no stage before this one"),
 ])
 def test_a_bad_pipeline_file_is_an_error_that_names_the_problem(tmp_path, capsys, bad, named):
     path = tmp_path / "bad.toml"
     path.write_text(bad)
     with pytest.raises(ValueError, match=named):
         load_pipeline(path)
-    if "stage" in bad:  # the training command takes a file with stages as a pipeline, and refuses it
-        assert train_cli.main(["--config", str(path), "--dry-run"]) == 2
-        assert "error:" in capsys.readouterr().err
+    # the training command takes a file with stages as a pipeline, and refuses it, writing nothing
+    assert train_cli.main(["--config", str(path), "--run-dir", str(tmp_path / "run")]) == 2
+    assert "error: pipeline " in capsys.readouterr().err and not (tmp_path / "run").exists()
 
 
 def test_the_train_command_runs_a_pipeline_preset_and_refuses_overrides(tmp_path, capsys):
@@ -156,3 +162,59 @@ def test_the_train_command_runs_a_pipeline_preset_and_refuses_overrides(tmp_path
     # a training preset is not a pipeline: --dry-run prints its resolved config
     assert train_cli.main(["--preset", "quick", "--run.seed", "4", "--dry-run"]) == 0
     assert '"seed": 4' in capsys.readouterr().out
+
+
+def test_the_stage_logs_merge_on_the_union_of_their_columns(tmp_path):
+    """A refinement without fresh-failure flights logs no transient column: the merged file
+    leaves that stage's cells empty."""
+    (tmp_path / "a.csv").write_text("iteration,loss,transient_squared_error\n0,1.5,0.25\n")
+    (tmp_path / "b.csv").write_text("iteration,loss\n0,1.0\n10,0.5\n")
+    merge_logs([("1", tmp_path / "a.csv"), ("2", tmp_path / "b.csv")], tmp_path / "all.csv")
+    with open(tmp_path / "all.csv", newline="") as f:
+        assert list(csv.reader(f)) == [["stage", "iteration", "loss", "transient_squared_error"],
+                                       ["1", "0", "1.5", "0.25"], ["2", "0", "1.0", ""], ["2", "10", "0.5", ""]]
+
+
+def test_a_pipeline_starts_only_in_a_new_or_empty_directory(tmp_path):
+    source, busy = tmp_path / "tiny.toml", tmp_path / "busy"
+    source.write_text(TINY)
+    busy.mkdir()
+    (busy / "config.json").write_text("{}")  # a training run's directory, say
+    with pytest.raises(ValueError, match="already holds other files"):
+        run_pipeline(source, busy, launch=lambda stage: 0)
+    assert sorted(p.name for p in busy.iterdir()) == ["config.json"]
+
+
+def test_a_train_stage_that_stopped_part_way_resumes_its_own_run(tmp_path):
+    stage = Stage("sac", "train", ("--preset", "quick", "--run-dir", str(tmp_path / "sac"), "--no-progress"))
+    assert stage.out() == tmp_path / "sac" and stage.resumed() == stage  # nothing there yet: it starts
+    (tmp_path / "sac").mkdir()
+    (tmp_path / "sac" / "config.json").write_text("{}")
+    assert stage.resumed().argv == ("--resume", str(tmp_path / "sac"), "--no-progress")
+    refine = Stage("r", "refine", ("--policy", "p.npz", "--out", str(tmp_path / "sac")))
+    assert refine.resumed() == refine  # a refinement starts over
+
+
+def test_the_train_command_resumes_a_pipeline_run_and_reports_a_failed_stage(tmp_path, capsys):
+    """`--resume` of a pipeline run directory goes on with its stages: here all are done, so it
+    runs none and prints the result; a stage that fails ends the command with status 1."""
+    source, run_dir = tmp_path / "tiny.toml", tmp_path / "run"
+    source.write_text(TINY)
+
+    def finish(stage):
+        out = stage.out()
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ("distilled_policy.npz" if stage.tool == "distill" else "refine_last_policy.npz")).write_text("x")
+        return 0
+
+    run_pipeline(source, run_dir, launch=finish, echo=lambda _: None)
+    assert train_cli.main(["--resume", str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "[2/2] second: done before, kept" in out and f"policy to fly: {run_dir / 'second'}" in out
+    # a real stage that fails: the refinement of a policy file that is not there
+    broken = tmp_path / "broken.toml"
+    broken.write_text('result = "{out}/second/refine_last_policy.npz"\n[[stage]]\nname = "second"\ntool = "refine"\n'
+                      'args = { policy = "{out}/missing.npz", preset = "robust", out = "{out}/second" }\n')
+    assert train_cli.main(["--config", str(broken), "--run-dir", str(tmp_path / "b"), "--no-progress"]) == 1
+    assert "stage second failed (exit status 2)" in capsys.readouterr().err
+    assert _log(tmp_path / "b") == [("second", "failed (2)")]

@@ -12,7 +12,7 @@ import sys
 __all__ = ["COMMANDS", "main"]
 
 COMMANDS = {
-    "train": "train a policy with SAC (and refine it): the main job",
+    "train": "train a policy with SAC (and refine it), or run a pipeline preset's stages: the main job",
     "eval": "evaluate a policy on the SPEC section 5 suite, with figures and videos",
     "refine": "refine a trained policy through the differentiable simulator",
     "distill": "distil per-rotor policies into one any-rotor student",

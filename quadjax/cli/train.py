@@ -70,8 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "train/pipelines/" if piped else "") + ")")
     start.add_argument("--config", metavar="FILE", help="a run's config.json (or a preset-style TOML file)")
     start.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint, "
-                       "on its own config.json")
-    parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME)")
+                       "on its own config.json (a pipeline run: from its first unfinished stage)")
+    parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME; a pipeline: "
+                        "RUN_ROOT/NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: on)")
     parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
@@ -93,7 +94,8 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
     if args.resume:
         path = Path(args.resume) / "config.json"
         if not path.is_file():
-            raise ValueError(f"{args.resume} is not a quadjax run directory (no config.json)")
+            raise ValueError(f"{args.resume} is not a quadjax run directory (no config.json, nor the "
+                             f"{pipeline.PIPELINE_COPY} of a pipeline run)")
         return TrainConfig.load(path)
     if args.config:
         path = Path(args.config)

@@ -15,12 +15,13 @@ A preset NAME is a pipeline when `train/pipelines/NAME.toml` exists (`robust`: h
 - `[[stage]]`: `name`, `tool` (a `python -m quadjax` command: train, distill or refine), `args`
   (its flags before the overrides, in order; true: a flag without a value), `sets`, `set`.
 
-Each stage runs as its own process, `python -m quadjax TOOL ...`, in the stage's own folder
-of the run directory. The run directory keeps a copy of the pipeline file (`pipeline.toml`)
-and a log of the stages (`pipeline.csv`: name, status, seconds, command); a run stopped at any
-point (a failed stage, an interrupt) goes on from its first unfinished stage with
-`python -m quadjax.train --resume RUN_DIR`, with every finished stage's files kept. At the end
-the refinement stages' logs are gathered into `stage_logs.csv`, one row per logged
+Each stage runs as its own process, `python -m quadjax TOOL ...`, writing into the folder
+its `--out` (or `--run-dir`) names, by convention RUN_DIR/STAGE. The run directory keeps a
+copy of the pipeline file (`pipeline.toml`) and a log of the stages (`pipeline.csv`: name,
+status, seconds, command). A run stopped at any point (a failed stage, an interrupt) goes on
+from its first unfinished stage with `python -m quadjax.train --resume RUN_DIR`, with every
+finished stage's files kept (a `train` stage resumes its own run; the others start over). At
+the end the refinement stages' logs are gathered into `stage_logs.csv`, one row per logged
 iteration with the stage in a first `stage` column.
 """
 
@@ -74,6 +75,23 @@ class Stage:
         """The stage's command as a user would type it: `python -m quadjax TOOL ARGV`."""
         return shlex.join(["python", "-m", "quadjax", self.tool, *self.argv])
 
+    def out(self) -> Path | None:
+        """The folder the stage writes: its `--out` (distill, refine) or `--run-dir` (train)."""
+        for flag in ("--out", "--run-dir"):
+            if flag in self.argv[:-1]:
+                return Path(self.argv[self.argv.index(flag) + 1])
+        return None
+
+    def resumed(self) -> Stage:
+        """The stage to run again after it stopped part way: a `train` stage whose run directory
+        holds a run resumes it (`train` refuses to start over in an existing directory); the
+        others start over, their files replaced."""
+        out = self.out()
+        if self.tool == "train" and out is not None and (out / "config.json").is_file():
+            keep = tuple(a for a in self.argv if a == "--no-progress")
+            return Stage(self.name, self.tool, ("--resume", str(out), *keep))
+        return self
+
 
 def pipeline_file(preset: str) -> Path | None:
     """`train/pipelines/PRESET.toml` when the preset is made by a pipeline, else None."""
@@ -115,10 +133,40 @@ def load_pipeline(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"{where}: stage {name}: unknown key(s) {bad}; a stage has {sorted(_STAGE_KEYS)}")
         if stage.get("tool") not in STAGE_TOOLS:
             raise ValueError(f"{where}: stage {name}: tool {stage.get('tool')!r} is not one of {STAGE_TOOLS}")
-        missing = [s for s in stage.get("sets", []) if s not in pipeline.get("sets", {})]
-        if missing:
-            raise ValueError(f"{where}: stage {name}: no [sets.{missing[0]}] table")
+        _check_stage(pipeline, stage, f"{where}: stage {name}")
+    for table, values in pipeline.get("sets", {}).items():
+        _check_values(values, f"{where}: [sets.{table}]")
+    try:
+        stages(pipeline, "{out}")  # the short names and @STAGE references resolve
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
     return pipeline
+
+
+def _check_values(values: Any, where: str) -> None:
+    """A table of overrides: dotted field -> a string, or an array of strings (a tuple field)."""
+    if not isinstance(values, Mapping):
+        raise ValueError(f"{where} must be a table of field = value")
+    for field, value in values.items():
+        items = value if isinstance(value, list) else [value]
+        if not all(isinstance(v, str) for v in items):
+            raise ValueError(f"{where}: {field} = {value!r}: write values as strings, as on a command line "
+                             f"(\"5e-5\", an array of them for a tuple field)")
+
+
+def _check_stage(pipeline: Mapping[str, Any], stage: Mapping[str, Any], where: str) -> None:
+    """A stage's `args` (flag -> string, or true for a flag without a value), `sets` (names of
+    [sets.NAME] tables) and `set` (overrides)."""
+    args = stage.get("args", {})
+    if not isinstance(args, Mapping) or not all(isinstance(v, str) or v is True for v in args.values()):
+        raise ValueError(f"{where}: args must be a table of flag = \"value\" (or true for a flag without one)")
+    sets = stage.get("sets", [])
+    if not isinstance(sets, list) or not all(isinstance(n, str) for n in sets):
+        raise ValueError(f"{where}: sets must be an array of [sets.NAME] names, got {sets!r}")
+    missing = [n for n in sets if n not in pipeline.get("sets", {})]
+    if missing:
+        raise ValueError(f"{where}: no [sets.{missing[0]}] table")
+    _check_values(stage.get("set", {}), f"{where}: set")
 
 
 def _expand(items: list, vehicles: Mapping[str, Any], lists: Mapping[str, list[str]]) -> list[str]:
@@ -127,7 +175,7 @@ def _expand(items: list, vehicles: Mapping[str, Any], lists: Mapping[str, list[s
     for item in items:
         if item.startswith("@"):
             if item[1:] not in lists:
-                raise ValueError(f"{item}: no earlier stage of that name sets vehicle.focus")
+                raise ValueError(f"{item}: no stage before this one of that name sets vehicle.focus")
             out += lists[item[1:]]
         elif item in vehicles:
             named = vehicles[item]
@@ -157,7 +205,10 @@ def stages(pipeline: Mapping[str, Any], out: str | Path, progress: bool = True) 
         for field, value in overrides.items():
             flag = "--" + field.replace("_", "-")  # the commands' flags: --refine.transient-envs
             if isinstance(value, list):
-                value = _expand(value, vehicles, lists)
+                try:
+                    value = _expand(value, vehicles, lists)
+                except ValueError as err:
+                    raise ValueError(f"stage {stage['name']}: {field}: {err}") from None
                 if field == "vehicle.focus":
                     lists[stage["name"]] = value
                 argv += [flag, *value]
@@ -169,9 +220,18 @@ def stages(pipeline: Mapping[str, Any], out: str | Path, progress: bool = True) 
     return result
 
 
-def run_stage(stage: Stage) -> int:
-    """Run one stage as its own process; its exit status."""
-    return subprocess.run(stage.command()).returncode
+def run_stage(stage: Stage, grace_s: float = 120.0) -> int:
+    """Run one stage as its own process; its exit status. On an interrupt (Ctrl-C reaches the
+    stage too) the stage is given `grace_s` to finish writing its files before it is killed."""
+    process = subprocess.Popen(stage.command())
+    try:
+        return process.wait()
+    except KeyboardInterrupt:
+        try:
+            process.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+        raise
 
 
 def _finished(run_dir: Path) -> set[str]:
@@ -193,73 +253,100 @@ def _log(run_dir: Path, stage: Stage, status: str, seconds: float) -> None:
         writer.writerow([stage.name, status, f"{seconds:.1f}", stage.shell()])
 
 
+def _start(source: str | Path, run_dir: Path, progress: bool) -> None:
+    """Check the pipeline file and its stages, then create the run directory with its copy."""
+    pipeline = load_pipeline(source)
+    stages(pipeline, run_dir, progress)
+    if run_dir.exists() and any(run_dir.iterdir()):
+        what = "a pipeline run; resume it with --resume" if (run_dir / PIPELINE_COPY).exists() else "other files"
+        raise ValueError(f"{run_dir} already holds {what}: a pipeline starts in a new or empty directory")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / PIPELINE_COPY).write_text(Path(source).read_text())
+
+
 def run_pipeline(source: str | Path | None, run_dir: str | Path, *, resume: bool = False, progress: bool = True,
                  launch: Callable[[Stage], int] = run_stage, echo: Callable[[str], None] = print) -> Path:
-    """Run the pipeline file `source` into `run_dir`, stage by stage, and return the path of its
-    result. With `resume`, `source` is ignored: the run directory's own copy runs, from its first
-    stage not logged as done. `progress`: the stages' progress bars. A stage that fails stops
-    the run (RuntimeError saying how to go on); the stages before it keep their files. `launch`
-    runs one stage and returns its exit status."""
+    """Run the pipeline file `source` into the new (or empty) directory `run_dir`, stage by
+    stage, and return the path of its result. With `resume`, `source` is ignored: the run
+    directory's own copy runs, from its first stage not logged as done (every stage after that
+    one runs again too: it starts from the files of the stages before it). `progress`: the
+    stages' progress bars. A stage that fails stops the run (RuntimeError saying how to go on);
+    the stages before it keep their files. `launch` runs one stage and returns its exit status."""
     run_dir = Path(run_dir)
     copy = run_dir / PIPELINE_COPY
     if resume:
         if not copy.is_file():
             raise ValueError(f"{run_dir} is not a pipeline run directory (no {PIPELINE_COPY})")
-        text = copy.read_text()
     else:
-        if copy.exists():
-            raise ValueError(f"{run_dir} already holds a pipeline run; resume it with --resume {run_dir}")
-        load_pipeline(source)
-        text = Path(source).read_text()
-        run_dir.mkdir(parents=True, exist_ok=True)
-        copy.write_text(text)
+        _start(source, run_dir, progress)
     pipeline = load_pipeline(copy)
     todo = stages(pipeline, run_dir, progress)
     done = _finished(run_dir)
-    for i, stage in enumerate(todo, start=1):
-        if stage.name in done:
-            echo(f"[{i}/{len(todo)}] {stage.name}: done before, kept")
+    first = next((i for i, stage in enumerate(todo) if stage.name not in done), len(todo))
+    attempted = _attempted(run_dir)
+    for i, stage in enumerate(todo):
+        if i < first:
+            echo(f"[{i + 1}/{len(todo)}] {stage.name}: done before, kept")
             continue
-        echo(f"[{i}/{len(todo)}] {stage.name}: {stage.shell()}")
+        run = stage.resumed() if i == first and stage.name in attempted else stage
+        echo(f"[{i + 1}/{len(todo)}] {stage.name}: {run.shell()}")
         t0 = time.perf_counter()
         try:
-            status = launch(stage)
+            status = launch(run)
         except KeyboardInterrupt:
-            _log(run_dir, stage, "interrupted", time.perf_counter() - t0)
+            _log(run_dir, run, "interrupted", time.perf_counter() - t0)
             raise
-        _log(run_dir, stage, "done" if status == 0 else f"failed ({status})", time.perf_counter() - t0)
+        _log(run_dir, run, "done" if status == 0 else f"failed ({status})", time.perf_counter() - t0)
         if status != 0:
             raise RuntimeError(f"stage {stage.name} failed (exit status {status}); the stages before it are kept: "
                                f"go on from it with `python -m quadjax.train --resume {run_dir}`, which runs "
                                f"{copy} (to change a stage, edit it there)")
-    logs = [(s.name.removeprefix("stage"), run_dir / s.name / "refine.csv") for s in todo if s.tool == "refine"]
-    logs = [(label, path) for label, path in logs if path.is_file()]
-    if logs:
-        echo(f"stage logs: {merge_logs(logs, run_dir / 'stage_logs.csv')}")
+    _gather_logs(todo, run_dir, echo)
     result = Path(pipeline["result"].replace("{out}", str(run_dir)))
     if not result.is_file():
         raise RuntimeError(f"every stage ran but the pipeline's result {result} is missing")
     return result
 
 
+def _attempted(run_dir: Path) -> set[str]:
+    """The stages the run directory's log records at all (done, failed or interrupted)."""
+    log = run_dir / PIPELINE_LOG
+    if not log.is_file():
+        return set()
+    with open(log, newline="") as f:
+        return {row["stage"] for row in csv.DictReader(f)}
+
+
+def _gather_logs(todo: list[Stage], run_dir: Path, echo: Callable[[str], None]) -> None:
+    """The refinement stages' logs as one file, stage_logs.csv; a failure to merge them is
+    reported, not raised: every stage's own log stays where it is."""
+    logs = [(s.name.removeprefix("stage"), s.out() / "refine.csv") for s in todo if s.tool == "refine" and s.out()]
+    logs = [(label, path) for label, path in logs if path.is_file()]
+    if not logs:
+        return
+    try:
+        echo(f"stage logs: {merge_logs(logs, run_dir / 'stage_logs.csv')}")
+    except (OSError, ValueError) as err:
+        echo(f"warning: the stages' logs were not gathered into one file ({err}); each is in its stage's folder")
+
+
 def merge_logs(parts: Iterable[tuple[str, Path]], dest: str | Path) -> Path:
     """Write the CSV logs `parts` ((stage label, path) pairs, in order) as one CSV with the stage
-    label in a first `stage` column; every part must have the same header. Values are copied
-    as text, unchanged."""
-    header, rows = None, []
+    label in a first `stage` column, then every column any part has, in the order they first
+    appear (a stage without a column, for example a refinement without fresh-failure flights,
+    leaves it empty). Values are copied as text, unchanged."""
+    columns: list[str] = []
+    rows: list[dict[str, str]] = []
     for label, path in parts:
         with open(path, newline="") as f:
-            reader = csv.reader(f)
-            head = next(reader)
-            if header is not None and head != header:
-                raise ValueError(f"{path}: columns {head} differ from the first log's {header}")
-            header = head
-            rows += [[label, *row] for row in reader]
-    if header is None:
+            reader = csv.DictReader(f)
+            columns += [c for c in reader.fieldnames or [] if c not in columns]
+            rows += [{"stage": label, **row} for row in reader]
+    if not rows and not columns:
         raise ValueError("no logs to merge")
     with open(dest, "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["stage", *header])
+        writer = csv.DictWriter(f, fieldnames=["stage", *columns], restval="")
+        writer.writeheader()
         writer.writerows(rows)
     return Path(dest)
 
