@@ -4,14 +4,18 @@ interrupt with the finished stages kept, and resumes from the first unfinished o
 
 import csv
 import importlib
+import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from quadjax.agents.config import load_preset
 from quadjax.agents.distill import DistillConfig
 from quadjax.cli import train as train_cli
 from quadjax.cli._tyro import parse_config, parse_options
+from quadjax.policy.runtime import Policy
+from quadjax.runs.loading import load_policy
 from quadjax.runs.pipeline import PIPELINE_LOG, Stage, load_pipeline, merge_logs, pipeline_file, run_pipeline, stages
 
 TINY = """
@@ -218,3 +222,26 @@ def test_the_train_command_resumes_a_pipeline_run_and_reports_a_failed_stage(tmp
     assert train_cli.main(["--config", str(broken), "--run-dir", str(tmp_path / "b"), "--no-progress"]) == 1
     assert "stage second failed (exit status 2)" in capsys.readouterr().err
     assert _log(tmp_path / "b") == [("second", "failed (2)")]
+
+
+def test_a_pipeline_run_directory_loads_as_its_result(tmp_path):
+    """`load_policy(RUN_DIR)` (what `python -m quadjax.eval --policy RUN_DIR` reads) of a pipeline
+    run is its result; before the result exists, the error says so and how to go on."""
+    source, run_dir = tmp_path / "tiny.toml", tmp_path / "run"
+    source.write_text(TINY)
+    shipped = Path(__file__).resolve().parents[1] / "policies" / "paper_hover.npz"
+
+    def finish(stage):
+        stage.out().mkdir(parents=True, exist_ok=True)
+        if stage.tool == "refine":
+            shutil.copy(shipped, stage.out() / "refine_last_policy.npz")
+        return 0
+
+    with pytest.raises(RuntimeError):  # the refinement fails before it writes its result
+        run_pipeline(source, run_dir, launch=lambda s: finish(s) if s.tool == "distill" else 5, echo=lambda _: None)
+    with pytest.raises(ValueError, match="pipeline run whose result .* is not there yet .* --resume"):
+        load_policy(run_dir)
+    run_pipeline(None, run_dir, resume=True, launch=finish, echo=lambda _: None)
+    policy, source_name = load_policy(run_dir)
+    assert source_name == str(run_dir / "second" / "refine_last_policy.npz")
+    np.testing.assert_array_equal(policy.weights[0], Policy.load(shipped).weights[0])

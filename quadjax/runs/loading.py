@@ -1,7 +1,8 @@
 """A policy from what training leaves on disk: `load_policy(path)`.
 
 `path` is an exported policy (`.npz`, loaded with `quadjax.policy.runtime.Policy.load`), a
-training run directory (its `checkpoint.msgpack` and `config.json`) or a checkpoint file
+training run directory (its `checkpoint.msgpack` and `config.json`), a pipeline run directory
+(its result, `quadjax.runs.pipeline`) or a checkpoint file
 (`.msgpack`, with the run's `config.json` beside it). A checkpoint's deterministic actor is
 exported to a temporary `.npz` with `quadjax.policy.export.export_policy` and loaded back
 through `quadjax.policy.runtime`, so it runs the same code path as a user's exported file.
@@ -20,6 +21,7 @@ from quadjax.agents.config import TrainConfig
 from quadjax.policy.export import export_policy
 from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.rollout.evaluation import EvalError
+from quadjax.runs.pipeline import result_path
 from quadjax.sim.params import make_params
 from quadjax.task.env import observation_normalization
 
@@ -53,12 +55,17 @@ def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]
 
 
 def load_policy(path: str | Path) -> tuple[Policy, str]:
-    """A policy from an exported `.npz`, a training run directory or a checkpoint file.
+    """A policy from an exported `.npz`, a training or pipeline run directory or a checkpoint file.
 
     Raises EvalError (or PolicyFileError, a ValueError) naming the problem."""
     path = Path(path)
     if not path.exists():
         raise EvalError(f"policy not found: {path}")
+    if path.is_dir() and (result := result_path(path)) is not None:
+        if not result.is_file():
+            raise EvalError(f"{path} is a pipeline run whose result {result} is not there yet (resume it with "
+                            f"python -m quadjax.train --resume {path})")
+        return Policy.load(result), str(result)
     if path.is_dir():
         ckpt, config = path / "checkpoint.msgpack", path / "config.json"
         if ckpt.is_file() and config.is_file():

@@ -41,7 +41,7 @@ from typing import Any
 from quadjax.agents.config import list_presets, preset_dir
 
 __all__ = ["STAGE_TOOLS", "Stage", "pipeline_file", "is_pipeline", "load_pipeline", "stages", "run_pipeline",
-           "run_stage", "merge_logs", "pipeline_presets", "PIPELINE_COPY", "PIPELINE_LOG"]
+           "run_stage", "merge_logs", "pipeline_presets", "result_path", "PIPELINE_COPY", "PIPELINE_LOG"]
 
 STAGE_TOOLS = ("train", "distill", "refine")
 """The commands a stage may run (`python -m quadjax TOOL`)."""
@@ -349,6 +349,15 @@ def merge_logs(parts: Iterable[tuple[str, Path]], dest: str | Path) -> Path:
         writer.writeheader()
         writer.writerows(rows)
     return Path(dest)
+
+
+def result_path(run_dir: str | Path) -> Path | None:
+    """The path of a pipeline run directory's result (its policy to fly, which may not exist
+    yet); None for a directory that is not a pipeline run."""
+    copy = Path(run_dir) / PIPELINE_COPY
+    if not copy.is_file():
+        return None
+    return Path(load_pipeline(copy)["result"].replace("{out}", str(run_dir)))
 
 
 def pipeline_presets() -> list[str]:
