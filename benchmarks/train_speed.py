@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _report import machine_description, write_section  # noqa: E402
 
-from quadjax.agents.config import load_preset  # noqa: E402
+from quadjax.agents.config import DEFAULT_PRESET, load_preset  # noqa: E402
 
 
 def _sac_pass_time(run_dir: Path, pass_rmse: float) -> float | None:
@@ -123,7 +123,8 @@ def main() -> None:
         sac = f"{r['sac_pass_s']:.0f}" if r["sac_pass_s"] is not None else "never"
         lines.append(f"| {r['seed']} | {r['seconds']:.0f} | {r['whole_s']:.0f} | {check} | {sac} | {r['sac_updates']} "
                      f"| {r['refine_steps']} | {r['load_1min']:.1f} |")
-    lines += ["", f"Default pipeline: {sum(p is not None for p in pipeline)} of {len(pipeline)} seeds pass; "
+    command = "Default pipeline" if args.preset == DEFAULT_PRESET else f"The {args.preset} command"
+    lines += ["", f"{command}: {sum(p is not None for p in pipeline)} of {len(pipeline)} seeds pass; "
               f"{_summary(pipeline, budget)}.",
               f"SAC alone: {sum(s is not None for s in sac_alone)} of {len(sac_alone)} seeds pass; "
               f"{_summary(sac_alone, budget)}."]
