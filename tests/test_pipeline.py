@@ -16,7 +16,16 @@ from quadjax.cli import train as train_cli
 from quadjax.cli._tyro import parse_config, parse_options
 from quadjax.policy.runtime import Policy
 from quadjax.runs.loading import load_policy
-from quadjax.runs.pipeline import PIPELINE_LOG, Stage, load_pipeline, merge_logs, pipeline_file, run_pipeline, stages
+from quadjax.runs.pipeline import (
+    PIPELINE_LOG,
+    Stage,
+    load_pipeline,
+    merge_logs,
+    pipeline_file,
+    pipeline_presets,
+    run_pipeline,
+    stages,
+)
 
 TINY = """
 result = "{out}/second/refine_last_policy.npz"
@@ -48,30 +57,50 @@ def _log(run_dir: Path) -> list[tuple[str, str]]:
         return [(row["stage"], row["status"]) for row in csv.DictReader(f)]
 
 
-def test_every_stage_of_the_robust_pipeline_is_a_valid_command_of_its_tool(tmp_path):
-    """Each of the thirty commands parses with its tool's own parsers (every flag a field of the
-    task config or the tool's options, every value of its field's type, the config valid), and
-    each stage starts from a file the stage before it writes."""
-    source = pipeline_file("robust")
+@pytest.mark.parametrize("preset", ["robust", "tracking"])
+def test_every_stage_of_a_pipeline_preset_is_a_valid_command_of_its_tool(tmp_path, preset):
+    """Each command parses with its tool's own parsers (every flag a field of the task config or
+    the tool's options, every value of its field's type, the config valid), each stage starts
+    from a file a stage before it writes, and the last one writes the pipeline's result."""
+    source = pipeline_file(preset)
     assert source is not None and source.parent.name == "pipelines"
+    assert preset in pipeline_presets()
     todo = stages(load_pipeline(source), tmp_path)
-    assert [s.name for s in todo] == ["distill", *(f"stage{i}" for i in range(1, 30))]
-    written = {}
+    written: list[Path] = []
     for stage in todo:
         module = importlib.import_module(f"quadjax.cli.{stage.tool}")
         args, rest = module.build_parser().parse_known_args(list(stage.argv))
-        base = load_preset(args.preset)
-        if stage.tool == "distill":
-            _, options = parse_options(base, rest, module.PROG, "", module.GROUPS, {"distill": DistillConfig()})
-            assert options["distill"].iterations == 30000
-            written[stage.name] = [Path(args.out) / "distilled_policy.npz"]
+        assert stage.out() == tmp_path / stage.name
+        if stage.tool == "train":
+            assert train_cli.pipeline_source(args) is None, "a train stage trains; it does not run a pipeline"
+            config = parse_config(train_cli.load_start(args), rest, module.PROG, "")
+            assert config.refine.iterations == 0
+            written += [stage.out() / "best_policy.npz", stage.out() / "policy.npz"]
+        elif stage.tool == "distill":
+            _, options = parse_options(load_preset(args.preset), rest, module.PROG, "", module.GROUPS,
+                                       {"distill": DistillConfig()})
+            assert options["distill"].iterations >= 1000
+            written.append(stage.out() / "distilled_policy.npz")
         else:
-            config = parse_config(base, rest, module.PROG, "", module.GROUPS)
+            config = parse_config(load_preset(args.preset), rest, module.PROG, "", module.GROUPS)
             assert config.refine.horizon in (300, 1000) and args.iterations >= 30
-            assert Path(args.policy) in sum(written.values(), []), f"{stage.name} starts from {args.policy}"
-            assert Path(args.out) == tmp_path / stage.name
-            written[stage.name] = [Path(args.out) / "refined_policy.npz", Path(args.out) / "refine_last_policy.npz"]
-    assert Path(load_pipeline(source)["result"].replace("{out}", str(tmp_path))) in written["stage29"]
+            assert Path(args.policy) in written, f"{stage.name} starts from {args.policy}"
+            written += [stage.out() / "refined_policy.npz", stage.out() / "refine_last_policy.npz"]
+    assert Path(load_pipeline(source)["result"].replace("{out}", str(tmp_path))) in written[-2:]
+
+
+def test_the_pipeline_presets_are_the_commands_that_made_the_shipped_files(tmp_path):
+    robust = stages(load_pipeline(pipeline_file("robust")), tmp_path)
+    assert [s.name for s in robust] == ["distill", *(f"stage{i}" for i in range(1, 30))]
+    assert robust[0].argv[:2] == ("--teacher", "baseline")
+    sac, first, second = stages(load_pipeline(pipeline_file("tracking")), tmp_path)
+    args, rest = train_cli.build_parser().parse_known_args(list(sac.argv))
+    config = parse_config(train_cli.load_start(args), rest, train_cli.PROG, "")
+    assert config.task.trajectories == ("hover", "random", "random", "random")  # tracking_sac.npz's task
+    assert config.eval.trajectory == "random" and config.run.total_steps == 52000
+    assert config.sac == load_preset("tracking").sac and config.run.name == "tracking"
+    for refine in (first, second):
+        assert refine.tool == "refine" and refine.argv[refine.argv.index("--iterations") + 1] == "800"
 
 
 def test_a_pipeline_expands_its_sets_and_vehicle_names_in_order(tmp_path):

@@ -242,7 +242,9 @@ def test_help_shows_the_default_presets_values(capsys):
     assert "(default: 20000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
     assert "--sac.grad-clip {None}|FLOAT" in text and "--run.tensorboard, --run.no-tensorboard" in text
     assert "--task.failed-rotors [INT [INT ...]]" in text and "--preset PRESET" in text
-    tracking = _help(capsys, ["--preset", "tracking", "--help"])
+    # the tracking task's own config (the tracking preset is a pipeline, whose --help lists its stages)
+    tracking = _help(capsys, ["--config", str(Path(__file__).resolve().parents[1] / "train" / "tracking.toml"),
+                              "--help"])
     assert "(default: 60000)" in tracking.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
     assert "(default: hover random curve curve)" in tracking
     # mujoco.mjx's notice that the optional Warp backend is missing must not open the output

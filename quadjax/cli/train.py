@@ -1,7 +1,7 @@
 """Train a single-rotor-failure SAC policy: `python -m quadjax.train`.
 
     python -m quadjax.train                                  # default preset, CPU-sized
-    python -m quadjax.train --preset tracking --run.seed 3 --sac.num-envs 512
+    python -m quadjax.train --preset quick --run.seed 3 --sac.num-envs 512
     python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
     python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
     python -m quadjax.train --run-dir runs/two --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0
@@ -12,7 +12,7 @@
 the interrupted run's own; every field of `quadjax.agents.config.TrainConfig` can then be
 set by its dotted, dashed path (`--sac.num-envs 512`, `--task.failed-rotors 1 2`,
 `--run.no-tensorboard`; tuples as separate words). `--help` lists them, each with its type
-and the starting config's value (`--preset tracking --help`: tracking's). `--dry-run`
+and the starting config's value (`--preset quick --help`: quick's). `--dry-run`
 prints the resolved config and exits.
 
 A preset with a pipeline file, `train/pipelines/NAME.toml` (`robust`), is made by several

@@ -4,7 +4,8 @@ written as data and run by one command, `python -m quadjax.train --preset NAME`.
 A preset NAME is a pipeline when `train/pipelines/NAME.toml` exists (`robust`: how
 `policies/robust.npz` was made). The file's format:
 - `result`: the file the pipeline hands on (the policy to fly), "{out}" standing for the run
-  directory;
+  directory (in `args` too, and "{presets}" for the training presets' folder, so that a `train`
+  stage can start from a preset's own config: `config = "{presets}/tracking.toml"`);
 - `[sets.NAME]`: field overrides shared by stages, by dotted path (`"refine.lr" = "5e-5"` runs
   as `--refine.lr 5e-5`); a stage's `sets` lists the ones it takes, in order, and its own
   `set` comes after them (a field it names again takes the stage's value). Values are strings,
@@ -197,7 +198,7 @@ def stages(pipeline: Mapping[str, Any], out: str | Path, progress: bool = True) 
             if value is True:
                 argv.append(f"--{flag}")
             else:
-                argv += [f"--{flag}", str(value).replace("{out}", root)]
+                argv += [f"--{flag}", str(value).replace("{out}", root).replace("{presets}", str(preset_dir()))]
         overrides: dict[str, Any] = {}
         for name in stage.get("sets", []):
             overrides.update(pipeline["sets"][name])
