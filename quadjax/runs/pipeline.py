@@ -235,13 +235,13 @@ def run_stage(stage: Stage, grace_s: float = 120.0) -> int:
         raise
 
 
-def _finished(run_dir: Path) -> set[str]:
-    """The stages the run directory's log records as done."""
+def _logged(run_dir: Path) -> list[tuple[str, str]]:
+    """(stage, status) of every row of the run directory's stage log, in order."""
     log = run_dir / PIPELINE_LOG
     if not log.is_file():
-        return set()
+        return []
     with open(log, newline="") as f:
-        return {row["stage"] for row in csv.DictReader(f) if row["status"] == "done"}
+        return [(row["stage"], row["status"]) for row in csv.DictReader(f)]
 
 
 def _log(run_dir: Path, stage: Stage, status: str, seconds: float) -> None:
@@ -282,9 +282,10 @@ def run_pipeline(source: str | Path | None, run_dir: str | Path, *, resume: bool
         _start(source, run_dir, progress)
     pipeline = load_pipeline(copy)
     todo = stages(pipeline, run_dir, progress)
-    done = _finished(run_dir)
+    logged = _logged(run_dir)
+    done = {name for name, status in logged if status == "done"}
+    attempted = {name for name, _ in logged}
     first = next((i for i, stage in enumerate(todo) if stage.name not in done), len(todo))
-    attempted = _attempted(run_dir)
     for i, stage in enumerate(todo):
         if i < first:
             echo(f"[{i + 1}/{len(todo)}] {stage.name}: done before, kept")
@@ -303,19 +304,10 @@ def run_pipeline(source: str | Path | None, run_dir: str | Path, *, resume: bool
                                f"go on from it with `python -m quadjax.train --resume {run_dir}`, which runs "
                                f"{copy} (to change a stage, edit it there)")
     _gather_logs(todo, run_dir, echo)
-    result = Path(pipeline["result"].replace("{out}", str(run_dir)))
+    result = _result(pipeline, run_dir)
     if not result.is_file():
         raise RuntimeError(f"every stage ran but the pipeline's result {result} is missing")
     return result
-
-
-def _attempted(run_dir: Path) -> set[str]:
-    """The stages the run directory's log records at all (done, failed or interrupted)."""
-    log = run_dir / PIPELINE_LOG
-    if not log.is_file():
-        return set()
-    with open(log, newline="") as f:
-        return {row["stage"] for row in csv.DictReader(f)}
 
 
 def _gather_logs(todo: list[Stage], run_dir: Path, echo: Callable[[str], None]) -> None:
@@ -356,9 +348,12 @@ def result_path(run_dir: str | Path) -> Path | None:
     """The path of a pipeline run directory's result (its policy to fly, which may not exist
     yet); None for a directory that is not a pipeline run."""
     copy = Path(run_dir) / PIPELINE_COPY
-    if not copy.is_file():
-        return None
-    return Path(load_pipeline(copy)["result"].replace("{out}", str(run_dir)))
+    return _result(load_pipeline(copy), Path(run_dir)) if copy.is_file() else None
+
+
+def _result(pipeline: Mapping[str, Any], run_dir: Path) -> Path:
+    """The pipeline's `result` in the run directory `run_dir`."""
+    return Path(pipeline["result"].replace("{out}", str(run_dir)))
 
 
 def pipeline_presets() -> list[str]:
