@@ -101,7 +101,7 @@ def test_corner_high_sets_how_often_each_factor_sits_at_its_high_end():
 def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
     config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0})
     env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
-    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
+    mass = np.asarray(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
     scale = mass / 1.2
     assert np.all(np.isclose(scale, 0.8) | np.isclose(scale, 1.2)) and len(set(scale.tolist())) == 2
     assert load_preset("paper_hover").vehicle.randomizer() is None
@@ -112,7 +112,7 @@ def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
     # vehicle.corner_high, in PARAM_SCALE_RANGES order, reaches the randomiser.
     low_mass = config.replace(**{"vehicle.corner_high": (0.0, 0.5, 0.5, 0.5, 0.5, 0.5)})
     env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=low_mass.vehicle.randomizer())
-    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
+    mass = np.asarray(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
     np.testing.assert_allclose(mass, 0.8 * 1.2, rtol=1e-6)
     for bad in ((0.5,) * 5, (0.5,) * 5 + (1.2,)):
         with pytest.raises(ValueError, match=r"vehicle\.corner_high.*mass, inertia, k_thrust"):
@@ -125,8 +125,8 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
     nominal = make_params("paper")
     keys = jax.random.split(jax.random.PRNGKey(3), 2000)
     bias = {"mass": 0.9, "k_thrust": 0.1}
-    near = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias, 0.25))(keys), nominal)
-    exact = _scales(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias))(keys), nominal)
+    near = _scales(jax.jit(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias, 0.25)))(keys), nominal)
+    exact = _scales(jax.jit(jax.vmap(lambda k: randomize_params(k, nominal, 1.0, bias)))(keys), nominal)
     for s in (near, exact):
         s["inertia"] = s["inertia"][:, 0]  # one factor for the three axes
     for name, (lo, hi) in PARAM_SCALE_RANGES.items():
@@ -139,7 +139,8 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
     assert 0.87 < np.isclose(exact["mass"], 1.2).mean() < 0.93
     config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0, "vehicle.corner_spread": 0.25})
     env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
-    mass = np.asarray(jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
+    reset = jax.jit(jax.vmap(env.reset))
+    mass = np.asarray(reset(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
     assert np.all((mass <= 0.9 + 1e-6) | (mass >= 1.1 - 1e-6)) and len(set(mass.tolist())) > 30
     with pytest.raises(ValueError, match=r"vehicle\.corner_spread.*in \[0, 0.5\]"):
         config.replace(**{"vehicle.corner_spread": 0.6}).validate()
@@ -201,10 +202,10 @@ def test_param_corners_are_the_64_distinct_corners():
 def test_reset_to_keeps_the_other_draws_of_reset():
     env = QuadrotorEnv(EnvConfig(failed_rotors=(1, 2, 3, 4), trajectories=("hover", "random"), wind_range=(0, 3)))
     key = jax.random.PRNGKey(7)
-    base, same = env.reset(key), env.reset_to(key)
+    base, same = jax.jit(env.reset)(key), jax.jit(env.reset_to)(key)
     for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(same), strict=True):
         np.testing.assert_array_equal(a, b)
-    fixed = env.reset_to(key, failed_rotor=3, wind_level=1.5, trajectory_kind=0)
+    fixed = jax.jit(lambda k: env.reset_to(k, failed_rotor=3, wind_level=1.5, trajectory_kind=0))(key)
     assert int(fixed.info["failed_rotor"]) == 3 and float(fixed.info["wind_level"]) == 1.5
     assert fixed.pipeline_state.pwm[2] == 0 and fixed.pipeline_state.quad.rotor_speed[2] == 0
     np.testing.assert_array_equal(fixed.pipeline_state.quad.quaternion, base.pipeline_state.quad.quaternion)
