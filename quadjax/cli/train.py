@@ -15,8 +15,8 @@ set by its dotted, dashed path (`--sac.num-envs 512`, `--task.failed-rotors 1 2`
 and the starting config's value (`--preset quick --help`: quick's). `--dry-run`
 prints the resolved config and exits.
 
-A preset with a pipeline file, `train/pipelines/NAME.toml` (`robust`), is made by several
-commands in a row rather than one SAC run: DAgger, then refinement stages
+A preset with a pipeline file, `train/pipelines/NAME.toml` (`robust`, `tracking`), is made by
+several commands in a row rather than one SAC run, for example DAgger, then refinement stages
 (`quadjax.runs.pipeline`). `--preset robust` runs its stages one after the other into the run
 directory, `--resume` goes on from the first unfinished stage, `--dry-run` prints their
 commands; `--config FILE.toml` runs a pipeline file of your own. A pipeline's settings are its
@@ -45,7 +45,7 @@ import time
 import tomllib
 from pathlib import Path
 
-from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
+from quadjax.agents.config import DEFAULT_PRESET, RunConfig, TrainConfig, list_presets, load_preset
 from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy
 from quadjax.rollout.evaluation import hover_check
@@ -137,8 +137,7 @@ def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parse
         run_dir = Path(args.run_dir)
     else:
         name = args.preset or Path(source).stem
-        root = load_preset(name).run.run_root if args.preset or not args.config else "runs"
-        run_dir = Path(root) / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = Path(RunConfig.run_root) / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     if wants_help or args.dry_run:
         if wants_help:
             parser.print_help()
@@ -149,14 +148,14 @@ def _run_pipeline(args: argparse.Namespace, source: Path, rest: list[str], parse
     print(f"pipeline {source}: run directory {run_dir}" + (" (resumed)" if args.resume else ""), flush=True)
     try:
         result = pipeline.run_pipeline(source, run_dir, resume=bool(args.resume), progress=args.progress,
-                              echo=lambda line: print(line, flush=True))
+                                       echo=lambda line: print(line, flush=True))
     except RuntimeError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"interrupted; the finished stages are kept: go on with {PROG} --resume {run_dir}", file=sys.stderr)
         return 130
-    print(f"run directory: {run_dir}\npolicy to fly: {result}\nstage log: {run_dir / 'pipeline.csv'}\n"
+    print(f"run directory: {run_dir}\npolicy to fly: {result}\nstage log: {run_dir / pipeline.PIPELINE_LOG}\n"
           f"its figures: python -m quadjax scenarios --policy {run_dir.name}={result} --out {run_dir / 'scenarios'}")
     return 0
 
