@@ -95,6 +95,7 @@ def test_invalid_config_fails_before_compiling(changes, field):
     ("refine.lr", -1.0, "refine.lr must be finite and > 0"),
     ("eval.trajectory", "loop", "eval.trajectory must be one of"),
     ("eval.seconds", 4.0, "eval.seconds must be > 5 (s)"),
+    ("eval.confirm", -1, "eval.confirm must be an integer >= 0, got -1"),
     ("task.episode_length", None, "task.episode_length must be an integer >= 1 for training"),
 ])
 def test_each_sub_config_names_its_field(path, value, message):
@@ -415,22 +416,66 @@ def test_best_policy_rule_fewest_crashes_then_lower_worst_rmse_then_return():
     assert not _is_better(row(0, 0.2), row(0, 0.2))
 
 
+def test_pooled_evaluations_are_one_evaluation_of_all_their_starts():
+    from quadjax.runs.training import pool_evaluations
+
+    a = {"eval_return": -10.0, "eval_crashes": 0.0, "eval_rmse_mean": 0.1, "eval_rmse_worst": 0.2}
+    b = {"eval_return": -30.0, "eval_crashes": 2.0, "eval_rmse_mean": float("inf"), "eval_rmse_worst": float("inf")}
+    c = {"eval_return": -20.0, "eval_crashes": 0.0, "eval_rmse_mean": 0.3, "eval_rmse_worst": 0.4}
+    assert pool_evaluations([a, c]) == {"eval_return": -15.0, "eval_crashes": 0.0, "eval_rmse_mean": 0.2,
+                                        "eval_rmse_worst": 0.4}
+    assert pool_evaluations([a, b, c]) == {"eval_return": -20.0, "eval_crashes": 2.0, "eval_rmse_mean": float("inf"),
+                                           "eval_rmse_worst": float("inf")}
+
+
+def test_confirm_flies_a_passing_evaluation_again_on_new_starts_and_pools_them():
+    from quadjax.runs.training import _confirm
+
+    keys = []
+
+    def evaluate(key):
+        keys.append(np.asarray(key))
+        return {"eval_return": -5.0, "eval_crashes": 0.0, "eval_rmse_mean": 0.05, "eval_rmse_worst": 0.5}
+
+    config = tiny_config(**{"eval.stop_on_pass": True, "eval.confirm": 2, "eval.pass_rmse": 0.3})
+    key = jax.random.PRNGKey(7)
+    passing = {"chunk": 3, "eval_return": -1.0, "eval_crashes": 0.0, "eval_rmse_mean": 0.02,
+               "eval_rmse_worst": 0.1, "eval_member": 1}
+    row = dict(passing)
+    _confirm(evaluate, key, row, config)
+    # Two more sets of starts, drawn from keys other than the first evaluation's and each other's.
+    assert len(keys) == 2 and not np.array_equal(keys[0], keys[1])
+    assert not any(np.array_equal(k, np.asarray(key)) for k in keys)
+    assert row == {**passing, "eval_return": -11 / 3, "eval_crashes": 0.0, "eval_rmse_mean": 0.04,
+                   "eval_rmse_worst": 0.5, "eval_starts": 6}  # pooled: it no longer passes at 0.3 m
+    # A failing evaluation, or no stop on pass, or no confirm: nothing more is flown.
+    for changes, start in (({}, {**passing, "eval_crashes": 1.0, "eval_rmse_worst": float("inf")}),
+                           ({"eval.stop_on_pass": False}, passing), ({"eval.confirm": 0}, passing)):
+        keys.clear()
+        row = dict(start)
+        _confirm(evaluate, key, row, tiny_config(**{"eval.stop_on_pass": True, "eval.confirm": 2,
+                                                    "eval.pass_rmse": 0.3, **changes}))
+        assert keys == [] and row == {**start, "eval_starts": 2}
+
+
 def test_stop_on_pass_ends_sac_and_refinement_at_their_first_passing_evaluation(tmp_path, capsys):
     """A policy that already flies (the shipped tracking SAC networks, no updates in this run) passes
-    the first evaluation: SAC stops there, says so under its progress bar, and the refinement keeps
-    the starting policy."""
+    the first evaluation and its second look (eval.confirm) on new starts: SAC stops there, says so
+    under its progress bar, and the refinement keeps the starting policy."""
     config = tiny_config(**{"run.init_from": "policies/tracking.networks.msgpack", "sac.learning_starts": 1000,
                             "sac.actor_hidden": (64, 64), "sac.critic_hidden": (64, 64, 64),
                             "sac.critic_layer_norm": False, "eval.stop_on_pass": True, "eval.pass_rmse": 0.5,
-                            "refine.iterations": 50})
+                            "eval.confirm": 2, "refine.iterations": 50})
     run = train(config, run_dir=tmp_path / "run", progress=True)
     assert "paper_hover: passed at 0 updates (no crash, worst-seed rmse" in capsys.readouterr().err
     logged = rows(run)
     assert [r["chunk"] for r in logged] == ["0", "1"]  # of 4: the evaluation after chunk 1 passed
     assert float(logged[-1]["eval_crashes"]) == 0 and float(logged[-1]["eval_rmse_worst"]) <= 0.5
+    assert logged[-1]["eval_starts"] == "6"  # 2 starts, then 2 x 2 more
     with (run / "refine.csv").open() as f:
         refined = list(csv.DictReader(f))
     assert [r["iteration"] for r in refined] == ["0"]  # the starting policy passed: no refinement step
+    assert refined[0]["eval_starts"] == "6"
     for a, b in zip(Policy.load(run / "best_policy.npz").weights, Policy.load(run / "refined_policy.npz").weights,
                     strict=True):
         np.testing.assert_array_equal(a, b)

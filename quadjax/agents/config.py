@@ -388,11 +388,15 @@ class EvalConfig:
     stop_on_pass: bool = False
     """Train until it passes: SAC stops at its first passing evaluation (or at run.total_steps),
     and the refinement after it at its first passing evaluation (or at refine.iterations)."""
+    confirm: int = 0
+    """With stop_on_pass: a passing evaluation flies its policy again on this many more sets of
+    `envs` new starts, and stops the run only if it passes all of them (its figures are those of
+    every start flown, `eval_starts`); a pass on few starts can be luck. 0: no second look."""
 
     def validate(self) -> EvalConfig:
         """Check these fields; returns self."""
         need = _Check(self, "eval")
-        need.ints(("every",), 0)
+        need.ints(("every", "confirm"), 0)
         need.ints(("envs",), 1)
         need(self.trajectory in TRAJECTORY_NAMES, "trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
         need(_is_number(self.seconds) and math.isfinite(self.seconds) and self.seconds > 5.0, "seconds",

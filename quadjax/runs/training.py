@@ -28,6 +28,7 @@ import importlib.util
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -187,6 +188,42 @@ def _evaluate(trainer, state, key: jax.Array, row: dict, population_log: Path | 
     return best["member"]
 
 
+def pool_evaluations(evaluations: list[dict]) -> dict:
+    """Evaluations on equal numbers of starts as one evaluation of all of their starts: crash
+    counts summed, worst-seed figures the largest, the others (means) averaged."""
+    def pooled(key: str) -> float:
+        values = [float(e[key]) for e in evaluations]
+        if key.endswith("crashes"):
+            return sum(values)
+        return max(values) if key.endswith("worst") else sum(values) / len(values)
+    return {key: pooled(key) for key in evaluations[0]}
+
+
+def _confirm(evaluate: Callable[[jax.Array], dict], key: jax.Array, row: dict, config: TrainConfig,
+             collective: bool = True) -> None:
+    """eval.confirm's second look: when `row`'s evaluation passes (and eval.stop_on_pass would stop
+    there), fly `evaluate(key)` on eval.confirm more sets of new starts and make `row`'s figures
+    those of every start flown (`eval_starts`). `collective`: every process flies them (process 0 decides)."""
+    row["eval_starts"] = config.eval.envs
+    if not (config.eval.stop_on_pass and config.eval.confirm):
+        return
+    if not (distributed.agree(passes(row, config)) if collective else passes(row, config)):
+        return
+    more = [evaluate(jax.random.fold_in(key, i + 1)) for i in range(config.eval.confirm)]
+    row.update(pool_evaluations([{k: row[k] for k in more[0]}, *more]))
+    row["eval_starts"] = config.eval.envs * (1 + config.eval.confirm)
+
+
+def _member_evaluator(trainer, state, member: int) -> Callable[[jax.Array], dict]:
+    """evaluate(key): the `eval_*` figures of `state`'s policy (a population's `member`) on the
+    starts drawn from key, through the evaluator the run compiled already."""
+    params = trainer.policy_params(state)
+    if trainer.population == 1:
+        return lambda key: {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()}
+    return lambda key: {k: float(v[member]) for k, v in
+                        jax.device_get(trainer.evaluate_members(params, key)).items()}
+
+
 def _latest_member(rows: list[dict]) -> int:
     """The population member of the latest evaluation in `rows` (0 before any, or for a single learner)."""
     for r in reversed(rows):
@@ -305,8 +342,10 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             evaluated = False
             if config.eval.every and ((chunk + 1) % config.eval.every == 0 or last):
                 evaluated = True
-                member = latest_member = _evaluate(trainer, state, jax.random.fold_in(eval_key, chunk), row,
+                chunk_key = jax.random.fold_in(eval_key, chunk)
+                member = latest_member = _evaluate(trainer, state, chunk_key, row,
                                                    run_dir / "population.csv" if main else None)
+                _confirm(_member_evaluator(trainer, state, member), chunk_key, row, config)
                 if _is_better(row, best):
                     best = row
                     if main:
@@ -409,8 +448,12 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     placement = NamedSharding(trainer.mesh, PartitionSpec()) if distributed.process_count() == 1 else None
 
     def evaluate(params) -> dict:
+        """The `eval_*` figures of `params` on the refinement's seeds (eval.confirm's more when it passes)."""
         params = params if placement is None else jax.device_put(params, placement)
-        return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+        row = {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
+        _confirm(lambda key: {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()},
+                 eval_key, row, config, collective=False)
+        return row
 
     def export(path: Path, row: dict, params: Any) -> None:
         """`params` as a policy file whose metadata is `row`'s iteration and evaluation."""
@@ -464,7 +507,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
             bar.close()
     if best["eval_crashes"] > 0:
         print(f"warning: every evaluation during refinement crashed; {out} holds the one with fewest crashes "
-              f"({best['eval_crashes']:g} of {config.eval.envs}, iteration {best['iteration']})", file=sys.stderr)
+              f"({best['eval_crashes']:g} of {best['eval_starts']:g}, iteration {best['iteration']})", file=sys.stderr)
     export(out, best, best_params)
     export(run_dir / "refine_last_policy.npz", rows[-1], jax.device_get(state.actor if n_chunks else actor_params))
     return out
