@@ -87,11 +87,13 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     parser.add_argument("--root", help="where the runs are written (default: a temporary folder)")
     parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
-    parser.add_argument("--section", default="train_speed", help="the RESULTS.md section to write")
+    parser.add_argument("--section", help="the RESULTS.md section to write (default: train_speed for the "
+                        "default preset, train_speed_PRESET for another)")
     parser.add_argument("extra", nargs="*", help="training flags for every run (after --)")
     args = parser.parse_args()
     root = Path(args.root or tempfile.mkdtemp(prefix="quadjax-train-speed-"))
     config = load_preset(args.preset)
+    section = args.section or ("train_speed" if args.preset == DEFAULT_PRESET else f"train_speed_{args.preset}")
     results = []
     for seed in args.seeds:
         r = run_seed(args.preset, seed, args.extra, root)
@@ -111,7 +113,10 @@ def main() -> None:
         + (f" -- {' '.join(args.extra)}" if args.extra else "") + "`",
         f"Preset: {args.preset} ({config.sac.num_envs} envs, {config.sac.updates_per_step} updates/step, "
         f"n-step {config.sac.n_step}, critic LayerNorm {config.sac.critic_layer_norm}, initial alpha "
-        f"{config.sac.init_alpha:g}; budget {budget}, then up to {config.refine.iterations} refinement steps)",
+        f"{config.sac.init_alpha:g}; budget {budget}, then up to {config.refine.iterations} refinement steps; "
+        f"evaluations on {config.eval.envs} starts" + (f", a pass confirmed on {config.eval.confirm} x "
+                                                       f"{config.eval.envs} more" if config.eval.confirm else "")
+        + ")",
         "",
         "| seed | cold start to a passing policy (s) | whole command, its hover check included (s) "
         "| hover check of the policy to fly (100 seeds) | SAC alone passed at (s) | SAC updates | refinement steps "
@@ -128,11 +133,11 @@ def main() -> None:
               f"{_summary(pipeline, budget)}.",
               f"SAC alone: {sum(s is not None for s in sac_alone)} of {len(sac_alone)} seeds pass; "
               f"{_summary(sac_alone, budget)}."]
-    title = "Training speed" + (f", preset {args.preset}" if args.section != "train_speed" else "")
+    title = "Training speed" + (f", preset {args.preset}" if section != "train_speed" else "")
     text = f"## {title} (`benchmarks/train_speed.py`)\n\n" + "\n".join(lines)
     print(text)
     if not args.no_write:
-        write_section(args.section, text)
+        write_section(section, text)
 
 
 if __name__ == "__main__":
