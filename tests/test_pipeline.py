@@ -89,18 +89,20 @@ def test_every_stage_of_a_pipeline_preset_is_a_valid_command_of_its_tool(tmp_pat
     assert Path(load_pipeline(source)["result"].replace("{out}", str(tmp_path))) in written[-2:]
 
 
-def test_the_pipeline_presets_are_the_commands_that_made_the_shipped_files(tmp_path):
+def test_the_pipeline_presets_are_the_measured_commands(tmp_path):
+    """robust: the thirty commands that made robust.npz; tracking: the SAC and refinement of
+    experiments/tracking/pipeline_run, with the tracking preset's SAC recipe."""
     robust = stages(load_pipeline(pipeline_file("robust")), tmp_path)
     assert [s.name for s in robust] == ["distill", *(f"stage{i}" for i in range(1, 30))]
     assert robust[0].argv[:2] == ("--teacher", "baseline")
-    sac, first, second = stages(load_pipeline(pipeline_file("tracking")), tmp_path)
+    sac, refine = stages(load_pipeline(pipeline_file("tracking")), tmp_path)
     args, rest = train_cli.build_parser().parse_known_args(list(sac.argv))
     config = parse_config(train_cli.load_start(args), rest, train_cli.PROG, "")
     assert config.task.trajectories == ("hover", "random", "random", "random")  # tracking_sac.npz's task
     assert config.eval.trajectory == "random" and config.run.total_steps == 52000
     assert config.sac == load_preset("tracking").sac and config.run.name == "tracking"
-    for refine in (first, second):
-        assert refine.tool == "refine" and refine.argv[refine.argv.index("--iterations") + 1] == "800"
+    assert config.sac.critic_layer_norm and config.sac.n_step == 3 and config.sac.init_alpha == 0.005
+    assert refine.tool == "refine" and refine.argv[refine.argv.index("--iterations") + 1] == "800"
 
 
 def test_a_pipeline_expands_its_sets_and_vehicle_names_in_order(tmp_path):

@@ -34,8 +34,8 @@ def main() -> None:
     out = {}
     for path in args.files:
         out[path] = fly(path, args.seeds)
-        print(path, "  ".join(f"{m}: {r['crashes']} crashes, rmse mean {r['rmse_mean']:.3f} worst {r['rmse_worst']:.3f} m"
-                              for m, r in out[path].items()), flush=True)
+        print(path, "  ".join(f"{m}: {r['crashes']} crashes, rmse mean {r['rmse_mean']:.3f} "
+                              f"worst {r['rmse_worst']:.3f} m" for m, r in out[path].items()), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
