@@ -240,7 +240,7 @@ def test_help_shows_the_default_presets_values(capsys):
     assert text.startswith("usage: python -m quadjax.train")
     # each field with its type, its docstring and the chosen preset's value (the class default is 27000)
     assert "--run.total-steps INT Vectorised env steps in the run" in text
-    assert "(default: 20000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
+    assert "(default: 40000)" in text.split("--run.total-steps")[1].split("--run.chunk-steps")[0]
     assert "--sac.grad-clip {None}|FLOAT" in text and "--run.tensorboard, --run.no-tensorboard" in text
     assert "--task.failed-rotors [INT [INT ...]]" in text and "--preset PRESET" in text
     # the tracking task's own config (the tracking preset is a pipeline, whose --help lists its stages)

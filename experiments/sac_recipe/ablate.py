@@ -25,23 +25,26 @@ from pathlib import Path
 HERE = Path(__file__).parent
 LOG = HERE / "ablations.csv"
 
-BEFORE = {"sac.critic_layer_norm": False, "sac.n_step": 1, "sac.init_alpha": 0.1}
-"""The paper_hover SAC recipe before these ablations: one-step returns, plain critics, alpha from 0.1."""
+BEFORE = {"sac.critic_layer_norm": False, "sac.n_step": 1, "sac.init_alpha": 0.1, "sac.updates_per_step": 16}
+"""The paper_hover SAC recipe before these ablations: one-step returns, plain critics, alpha from 0.1,
+16 updates per vectorised step."""
 
 VARIANTS: dict[str, dict[str, object]] = {
     "base": BEFORE,
     "ln": {**BEFORE, "sac.critic_layer_norm": True},
     "n3": {**BEFORE, "sac.n_step": 3},
     "ln_n3": {**BEFORE, "sac.critic_layer_norm": True, "sac.n_step": 3},
-    "ln_n3_alpha": {},  # = the default recipe since: LayerNorm critics, 3-step returns, alpha from 0.005
+    # LayerNorm critics, 3-step returns, alpha from 0.005, 16 updates per step (the default before u8)
+    "ln_n3_alpha": {"sac.updates_per_step": 16},
     "ln_n3_delay": {**BEFORE, "sac.critic_layer_norm": True, "sac.n_step": 3, "sac.actor_update_every": 2},
     "ln_n3_u8": {**BEFORE, "sac.critic_layer_norm": True, "sac.n_step": 3, "sac.updates_per_step": 8},
-    # On the default recipe (ln_n3_alpha):
-    "u8": {"sac.updates_per_step": 8},
-    "b512": {"sac.batch_size": 512},
+    # On ln_n3_alpha:
+    "u8": {"sac.updates_per_step": 8},  # = the default recipe since
+    "b512": {"sac.batch_size": 512, "sac.updates_per_step": 16},
 }
 """Ingredient sets by name: dotted TrainConfig overrides on the paper_hover preset, each spelled
-out against today's preset, so a name means what it meant when its rows were logged."""
+out against today's preset, so a name means what it meant when its rows were logged. The step
+budget (`--max-steps`) is the caller's: u8 needs twice ln_n3_alpha's for the same updates."""
 
 FIELDS = ["variant", "seed", "passed", "seconds", "env_steps", "updates", "eval_crashes", "eval_rmse_worst",
           "eval_rmse_mean", "best_crashes", "best_rmse_worst", "max_steps", "load_1min", "run_dir"]
