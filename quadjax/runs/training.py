@@ -450,9 +450,12 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     def evaluate(params) -> dict:
         """The `eval_*` figures of `params` on the refinement's seeds (eval.confirm's more when it passes)."""
         params = params if placement is None else jax.device_put(params, placement)
-        row = {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, eval_key)).items()}
-        _confirm(lambda key: {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()},
-                 eval_key, row, config, collective=False)
+
+        def fly(key: jax.Array) -> dict:
+            return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()}
+
+        row = fly(eval_key)
+        _confirm(fly, eval_key, row, config, collective=False)
         return row
 
     def export(path: Path, row: dict, params: Any) -> None:
