@@ -41,6 +41,7 @@ VARIANTS: dict[str, dict[str, object]] = {
     # On ln_n3_alpha:
     "u8": {"sac.updates_per_step": 8},  # = the default recipe since
     "b512": {"sac.batch_size": 512, "sac.updates_per_step": 16},
+    "u4": {"sac.updates_per_step": 4},  # one update per 64 env transitions (with --max-steps 80000, --eval-every 4)
 }
 """Ingredient sets by name: dotted TrainConfig overrides on the paper_hover preset, each spelled
 out against today's preset, so a name means what it meant when its rows were logged. The step
