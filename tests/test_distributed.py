@@ -23,8 +23,8 @@ from quadjax.runs.distributed import use_cpu_devices
 def one_process(tmp_path_factory) -> tuple[Path, str]:
     """(run directory, stdout) of one process with two CPU devices: the training command with
     `--run.cpu-devices 2` (the two-process run's reference), then, in the same process, a
-    look inside the sharded trainer state. One process for both: each costs an import and
-    a trainer's compile."""
+    look inside the sharded trainer state, and a population split by members against its
+    seeds trained alone. One process for all: each costs an import and a trainer's compile."""
     root = tmp_path_factory.mktemp("one_process")
     run = root / "one"
     code = f"""
@@ -45,6 +45,32 @@ assert np.isfinite(float(m["q_loss"])) and int(m["first_bad_update"]) == -1
 shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["kernel"].addressable_shards]
 assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
 print("ok", int(state.replicated.updates))
+
+# A population of two split by members: one learner per device, each training as its seed alone
+# on one device (to float32 rounding: vmap may group a reduction otherwise), and not as the other.
+pop = make_trainer(cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members"}}))
+pstate = pop.init(pop.initial_key())
+for _ in range(2):
+    pstate, pm = pop.chunk(pstate)
+kernel = pstate.replicated.actor["params"]["mean"]["kernel"]
+assert {{s.device for s in kernel.addressable_shards}} == set(jax.devices()) and kernel.addressable_shards[0].data.shape[0] == 1
+figures = pop.evaluate_members(pop.policy_params(pstate), jax.random.PRNGKey(3))
+assert figures["eval_crashes"].shape == (2,) and len(figures["eval_crashes"].sharding.device_set) == 2
+alone = []
+for seed in (0, 1):
+    single = make_trainer(cfg.with_overrides({{"run.seed": seed}}), devices=jax.devices()[:1])
+    s1 = single.init(single.initial_key())
+    for _ in range(2):
+        s1, m1 = single.chunk(s1)
+    alone.append(jax.tree_util.tree_leaves(jax.device_get(s1.replicated)))
+    np.testing.assert_allclose(float(pm["q_loss"][seed]), float(m1["q_loss"]), rtol=1e-5)
+for member in (0, 1):
+    got = jax.tree_util.tree_leaves(jax.device_get(pop.member(pstate.replicated, member)))
+    for a, b in zip(got, alone[member], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    other = alone[1 - member]
+    assert max(np.max(np.abs(a - b)) for a, b in zip(got[:4], other[:4])) > 1e-2   # the other seed's learner differs
+print("members ok")
 """
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          capture_output=True, text=True, timeout=480, cwd=root)
@@ -54,6 +80,10 @@ print("ok", int(state.replicated.updates))
 
 def test_two_cpu_devices_shard_envs_and_batch(one_process):
     assert "ok 60" in one_process[1]
+
+
+def test_a_population_split_by_members_trains_each_seed_on_its_own_device(one_process):
+    assert "members ok" in one_process[1]
 
 
 def _free_port() -> int:

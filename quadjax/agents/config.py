@@ -27,7 +27,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from quadjax.sim import randomization
 from quadjax.sim.params import PRESETS as PARAM_PRESETS
@@ -39,6 +39,8 @@ __all__ = ["TrainConfig", "RunConfig", "VehicleConfig", "SACConfig", "RefineConf
            "DEFAULT_PRESET"]
 
 DEFAULT_PRESET = "paper_hover"
+POPULATION_SPLITS = ("envs", "members")
+"""The values of run.population_split."""
 
 
 class _Check:
@@ -96,6 +98,12 @@ class RunConfig:
     seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
     worst-seed rmse). Every member costs a full run's compute; on hardware with room to
     spare (a GPU) they run side by side in the same program (not measured here yet)."""
+    population_split: Literal["envs", "members"] = "envs"
+    """How a population uses several devices: "envs" shares every member's envs, replay buffer and
+    batch out between the devices (data parallel, as a single run does); "members" gives each
+    device whole members (num_seeds a multiple of the devices) that train with no communication,
+    each as its seed would train alone on one device: on a 2-core CPU, `--run.num-seeds 2
+    --run.cpu-devices 2 --run.population-split members` trains two seeds side by side, one core each."""
     cpu_devices: int = 1
     """XLA CPU devices the command splits the machine into (`jax_num_cpu_devices`), for the
     trainer's data parallelism: the envs, replay buffer and batch are shared out between them
@@ -117,6 +125,7 @@ class RunConfig:
         need(self.init_from is None or isinstance(self.init_from, str), "init_from", "must be a path or None")
         need.ints(("total_steps", "chunk_steps", "checkpoint_every"), 1)
         need.ints(("num_seeds", "cpu_devices"), 1)
+        need(self.population_split in POPULATION_SPLITS, "population_split", f"must be one of {POPULATION_SPLITS}")
         need(self.num_seeds == 1 or self.init_from is None, "init_from",
              "cannot warm-start a population (run.num_seeds > 1): train one seed from it")
         for f in ("tensorboard", "policy_snapshots"):
@@ -487,11 +496,21 @@ class TrainConfig:
             raise ValueError(f"task.crash_penalty_steps must be >= 1 / (1 - sac.gamma) - 1 = {1 / (1 - gamma) - 1:.6g} "
                              f"(so a crash costs more than staying airborne; ceil(1 / (1 - gamma)) = "
                              f"{math.ceil(1 / (1 - gamma))} as before), got {steps!r}")
+        if self.splits_members:
+            if self.run.num_seeds % num_devices:
+                raise ValueError(f"run.num_seeds must be a multiple of the {num_devices} devices with "
+                                 f"run.population_split = 'members', got {self.run.num_seeds!r}")
+            return self
         for field, value in (("sac.num_envs", self.sac.num_envs), ("sac.batch_size", self.sac.batch_size),
                              ("eval.envs", self.eval.envs)):
             if value % num_devices:
                 raise ValueError(f"{field} must be divisible by the {num_devices} devices, got {value!r}")
         return self
+
+    @property
+    def splits_members(self) -> bool:
+        """A population whose members, not their envs, are shared out between the devices."""
+        return self.run.num_seeds > 1 and self.run.population_split == "members"
 
     # -- files ------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

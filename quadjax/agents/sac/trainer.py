@@ -19,7 +19,9 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
 A population (`config.run.num_seeds` = K > 1) is K independent learners in one program: `init`,
 `chunk` and `evaluate_members` are vmapped over a leading member axis of every leaf (member i seeded with
 `run.seed + i`), metrics come back per member (shape (K,)), and `Trainer.member` takes one
-member's state out.
+member's state out. On several devices a population shares out every member's envs (as below),
+or, with `run.population_split = "members"`, whole members: each device trains its own members
+as single-device learners (their device axis of size 1 bound by `vmap`), with no communication.
 
 Data parallelism: the state is split into `replicated` (parameters, optimiser
 states: identical on every device) and `local` (env batch, replay buffer, keys:
@@ -59,6 +61,9 @@ __all__ = ["Trainer", "TrainState", "SACSettings", "LOSS_METRICS", "make_trainer
            "deterministic_action", "all_finite", "describe_throughput"]
 
 AXIS = "devices"
+"""The mesh axis the envs, replay buffer and batch are sharded over (data parallelism)."""
+MEMBERS = "members"
+"""The mesh axis a population's members are placed on (run.population_split = "members")."""
 
 
 @struct.dataclass
@@ -191,7 +196,7 @@ class Trainer:
 
     @property
     def num_devices(self) -> int:
-        """Devices the batch is sharded over."""
+        """Devices the batch (or, with run.population_split = "members", the population) is sharded over."""
         return self.mesh.devices.size
 
     @property
@@ -257,8 +262,11 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
 @functools.lru_cache(maxsize=4)
 def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
     """`make_trainer`'s work, once per (config, devices)."""
-    n_dev = len(devices)
-    mesh = Mesh(np.asarray(devices), (AXIS,))
+    # The devices share out the envs (AXIS), or a population's whole members (MEMBERS): then each
+    # member is one learner on one device.
+    by_member = config.splits_members
+    n_dev = 1 if by_member else len(devices)
+    mesh = Mesh(np.asarray(devices), (MEMBERS if by_member else AXIS,))
 
     randomizer = config.vehicle.randomizer()
     env = QuadrotorEnv(config.task, make_params(config.vehicle.preset), randomize_params=randomizer)
@@ -462,8 +470,16 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
 
     rep_spec = PartitionSpec()
     loc_spec = PartitionSpec(AXIS)
-    sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec, PartitionSpec()),
-                                  out_specs=(rep_spec, loc_spec, rep_spec), check_vma=False)
+    if by_member:  # one learner per device: its device axis (size 1) is bound by vmap, not by the mesh
+        def sharded_chunk(rep: Replicated, loc: Local, s: SACSettings):
+            def one(loc):
+                return local_chunk(rep, jax.tree.map(lambda x: x[None], loc), s)
+            first = functools.partial(jax.tree.map, lambda x: x[0])
+            rep, loc, metrics = jax.vmap(one, axis_name=AXIS)(loc)
+            return first(rep), first(loc), first(metrics)
+    else:
+        sharded_chunk = jax.shard_map(local_chunk, mesh=mesh, in_specs=(rep_spec, loc_spec, PartitionSpec()),
+                                      out_specs=(rep_spec, loc_spec, rep_spec), check_vma=False)
 
     def chunk(state: TrainState, s: SACSettings) -> tuple[TrainState, dict[str, jax.Array]]:
         rep, loc, metrics = sharded_chunk(state.replicated, state.local, s)
@@ -480,19 +496,25 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
         def chunk(state: TrainState, s: SACSettings) -> tuple[TrainState, dict[str, jax.Array]]:
             return jax.vmap(single_chunk, in_axes=(0, None))(state, s)
 
+        if by_member:  # each device vmaps its own members; nothing crosses between devices
+            rep_spec = loc_spec = PartitionSpec(MEMBERS)
+            chunk = jax.shard_map(chunk, mesh=mesh, in_specs=(rep_spec, PartitionSpec()),
+                                  out_specs=(rep_spec, rep_spec), check_vma=False)
+
     shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
     jit_init = jax.jit(init, out_shardings=shardings)
     jit_chunk = jax.jit(chunk, donate_argnums=0)
 
     evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
-    members = make_evaluator(config, env, actor, obs_mean, obs_std, population=population) if population > 1 else None
+    members = make_evaluator(config, env, actor, obs_mean, obs_std, population=population,
+                             mesh=mesh if by_member else None) if population > 1 else None
     return Trainer(config=config, env=env, actor=actor, critic=critic, mesh=mesh, init=jit_init,
                    jit_chunk=jit_chunk, settings=SACSettings.of(config), evaluate=evaluate, obs_mean=obs_mean,
                    obs_std=obs_std, evaluate_members=members)
 
 
 def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
-                   obs_std: jax.Array, population: int = 1) -> Callable[[Any, jax.Array], dict]:
+                   obs_std: jax.Array, population: int = 1, mesh: Mesh | None = None) -> Callable[[Any, jax.Array], dict]:
     """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
     episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
@@ -500,7 +522,8 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
     flown by `quadjax.rollout.engine.fly`; returns, by name, the mean return (`eval_return`),
     the crashes (`eval_crashes`) and the mean and worst rmse over t >= 5 s (`eval_rmse_mean`,
     `eval_rmse_worst`; inf for a crashed flight). With `population` > 1 the actor parameters have a
-    leading member axis and each figure is one per member, every member flying the same starts."""
+    leading member axis and each figure is one per member, every member flying the same starts;
+    with a `mesh` of MEMBERS, each device flies its own members."""
     eval_steps = int(round(config.eval.seconds / float(env.params.dt)))
     # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
     spec = SPEC_START
@@ -520,7 +543,13 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
         return {"eval_return": jnp.mean(acc["return"]), "eval_crashes": jnp.sum(acc["crashed"]),
                 "eval_rmse_mean": jnp.mean(rmse), "eval_rmse_worst": jnp.max(rmse)}
 
-    return jax.jit(evaluate if population == 1 else jax.vmap(evaluate, in_axes=(0, None)))
+    if population == 1:
+        return jax.jit(evaluate)
+    members = jax.vmap(evaluate, in_axes=(0, None))
+    if mesh is not None:
+        members = jax.shard_map(members, mesh=mesh, in_specs=(PartitionSpec(MEMBERS), PartitionSpec()),
+                                out_specs=PartitionSpec(MEMBERS), check_vma=False)
+    return jax.jit(members)
 
 
 def _first_step_at(seconds: float, dt: float) -> int:
