@@ -53,7 +53,8 @@ pstate = pop.init(pop.initial_key())
 for _ in range(2):
     pstate, pm = pop.chunk(pstate)
 kernel = pstate.replicated.actor["params"]["mean"]["kernel"]
-assert {{s.device for s in kernel.addressable_shards}} == set(jax.devices()) and kernel.addressable_shards[0].data.shape[0] == 1
+assert {{s.device for s in kernel.addressable_shards}} == set(jax.devices())
+assert kernel.addressable_shards[0].data.shape[0] == 1
 figures = pop.evaluate_members(pop.policy_params(pstate), jax.random.PRNGKey(3))
 assert figures["eval_crashes"].shape == (2,) and len(figures["eval_crashes"].sharding.device_set) == 2
 alone = []

@@ -96,6 +96,7 @@ def test_invalid_config_fails_before_compiling(changes, field):
     ("eval.trajectory", "loop", "eval.trajectory must be one of"),
     ("eval.seconds", 4.0, "eval.seconds must be > 5 (s)"),
     ("eval.confirm", -1, "eval.confirm must be an integer >= 0, got -1"),
+    ("run.population_split", "seeds", "run.population_split must be one of ('envs', 'members')"),
     ("task.episode_length", None, "task.episode_length must be an integer >= 1 for training"),
 ])
 def test_each_sub_config_names_its_field(path, value, message):
@@ -106,6 +107,16 @@ def test_each_sub_config_names_its_field(path, value, message):
         getattr(bad, group).validate() if group != "task" else bad.validate()
     assert message in str(err.value)
     assert getattr(TrainConfig(), group) == sub  # the defaults are untouched (frozen)
+
+
+def test_a_population_split_by_members_needs_whole_members_per_device():
+    pair = tiny_config(**{"run.num_seeds": 3, "run.population_split": "members", "sac.num_envs": 9,
+                          "sac.buffer_size": 9 * 100})
+    with pytest.raises(ValueError, match="run.num_seeds must be a multiple of the 2 devices"):
+        pair.validate(num_devices=2)
+    pair.validate(num_devices=3)  # whole members per device: their envs are not split
+    with pytest.raises(ValueError, match="sac.num_envs must be divisible by the 2 devices"):
+        pair.replace(**{"run.population_split": "envs"}).validate(num_devices=2)
 
 
 def test_task_is_the_env_config_with_the_training_defaults():

@@ -513,8 +513,8 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
                    obs_std=obs_std, evaluate_members=members)
 
 
-def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array,
-                   obs_std: jax.Array, population: int = 1, mesh: Mesh | None = None) -> Callable[[Any, jax.Array], dict]:
+def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array, obs_std: jax.Array,
+                   population: int = 1, mesh: Mesh | None = None) -> Callable[[Any, jax.Array], dict]:
     """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
     episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
