@@ -119,6 +119,12 @@ def test_a_population_split_by_members_needs_whole_members_per_device():
         pair.replace(**{"run.population_split": "envs"}).validate(num_devices=2)
 
 
+def test_a_population_split_by_members_trains_in_one_process(monkeypatch):
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    with pytest.raises(ValueError, match="run.population_split = 'members' trains in one process"):
+        make_trainer(tiny_config(**{"run.num_seeds": 2, "run.population_split": "members"}))
+
+
 def test_task_is_the_env_config_with_the_training_defaults():
     from quadjax.task.env import EnvConfig
 

@@ -256,6 +256,9 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     replaced without touching another's)."""
     devices = tuple(devices or jax.devices())
     config.validate(num_devices=len(devices))
+    if config.splits_members and jax.process_count() > 1:  # a member's parameters must be on the writing process
+        raise ValueError("run.population_split = 'members' trains in one process; with several processes "
+                         "use 'envs' (data parallel)")
     return dataclasses.replace(_built_trainer(config, devices))
 
 
