@@ -27,7 +27,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from quadjax.sim import randomization
 from quadjax.sim.params import PRESETS as PARAM_PRESETS
@@ -39,8 +39,9 @@ __all__ = ["TrainConfig", "RunConfig", "VehicleConfig", "SACConfig", "RefineConf
            "DEFAULT_PRESET"]
 
 DEFAULT_PRESET = "paper_hover"
-POPULATION_SPLITS = ("envs", "members")
-"""The values of run.population_split."""
+PopulationSplit = Literal["envs", "members"]
+"""How a population uses several devices (run.population_split)."""
+POPULATION_SPLITS = get_args(PopulationSplit)
 
 
 class _Check:
@@ -98,11 +99,12 @@ class RunConfig:
     seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
     worst-seed rmse). Every member costs a full run's compute; on hardware with room to
     spare (a GPU) they run side by side in the same program (not measured here yet)."""
-    population_split: Literal["envs", "members"] = "envs"
+    population_split: PopulationSplit = "envs"
     """How a population uses several devices: "envs" shares every member's envs, replay buffer and
     batch out between the devices (data parallel, as a single run does); "members" gives each
     device whole members (num_seeds a multiple of the devices) that train with no communication,
-    each as its seed would train alone on one device: on a 2-core CPU, `--run.num-seeds 2
+    each computing what its seed alone on one device would, to float32 rounding (so over a long
+    run their courses can part): on a 2-core CPU, `--run.num-seeds 2
     --run.cpu-devices 2 --run.population-split members` trains two seeds side by side, one core each."""
     cpu_devices: int = 1
     """XLA CPU devices the command splits the machine into (`jax_num_cpu_devices`), for the
