@@ -16,7 +16,8 @@ the copy is checked against the library's own deterministic action on a few obse
 Trainers, each in its own process (peak memory = that process's maximum resident set, from
 `os.wait4`), each with the same wall-clock budget:
 
-1. quadjax: `quadjax.agents.sac.trainer` with the default preset, unchanged: SAC, and a checked policy with
+1. quadjax: `quadjax.agents.sac.trainer` with the default preset and one seed (the preset trains two
+   side by side, one per core; every peer here trains one): SAC, and a checked policy with
    at most REFINE_MAX_CRASHES crashing seeds refined for the preset's `refine_iterations` steps
    (`quadjax.agents.refine`, on the clock) and checked again.
 2. Brax SAC: `brax.training.agents.sac.train` on `QuadrotorEnv` with
@@ -148,7 +149,10 @@ class _Clock:
 def _task_config(tiny: bool):
     from quadjax.agents.config import load_preset
 
-    config = load_preset("paper_hover").replace(**{"run.total_steps": 10**9, "eval.every": 0, "run.tensorboard": False})
+    # One seed, one learner, as every peer trains (the preset's second seed on the second core is
+    # measured by benchmarks/train_speed.py).
+    config = load_preset("paper_hover").replace(**{"run.total_steps": 10**9, "eval.every": 0, "run.tensorboard": False,
+                                                   "run.num_seeds": 1, "run.cpu_devices": 1})
     return config.with_overrides(TINY["quadjax"]) if tiny else config
 
 

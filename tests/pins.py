@@ -38,6 +38,8 @@ SHORT_RUN = {
     # Every evaluated iterate also written to refine_policies/ (tests/test_refine.py reads them from
     # this run); no figure depends on it.
     "refine.keep_evaluated": True,
+    # One seed on one device, as the pins were recorded (the preset has since trained two, a core each).
+    "run.num_seeds": 1, "run.cpu_devices": 1,
     # The SAC recipe these figures were pinned with (one-step returns, plain critics, alpha from 0.1),
     # which the paper_hover preset has since left: the pin keeps proving that computation unchanged.
     "sac.n_step": 1, "sac.critic_layer_norm": False, "sac.init_alpha": 0.1, "eval.stop_on_pass": False,

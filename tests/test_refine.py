@@ -27,7 +27,7 @@ SHIPPED = ROOT / "policies" / "paper_hover.npz"
 # refinement they start from, FRESH adds fresh-failure flights, and WEIGHTED is the plain-error
 # fresh-failure refiner (no smoothness term, a transient weight other than 1) both the
 # transient-weight and the relative-floor tests read.
-SMALL = {"refine.envs": 4, "refine.horizon": 10, "refine.chunk": 2, "refine.transient_envs": 0}
+SMALL = {"refine.envs": 4, "refine.horizon": 10, "refine.chunk": 2, "refine.transient_envs": 0, "run.num_seeds": 1}
 FRESH = {"refine.transient_envs": 4, "refine.transient_horizon": 30}
 WEIGHTED = {"refine.huber": 0.01, **FRESH, "refine.smoothness": 0.0, "refine.transient_weight": 0.25}
 STRUCTURE = ("envs", "horizon", "chunk", "transient_envs", "transient_horizon", "clip_gradient", "episode_length",

@@ -29,7 +29,8 @@ from quadjax.runs.training import TrainingDiverged, progress_bar_class, refine_r
 TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
         "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 80, "run.checkpoint_every": 1,
         "eval.every": 2, "eval.envs": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
-        "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 0}
+        "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 0,
+        "run.num_seeds": 1, "run.cpu_devices": 1}  # one seed on one device (the preset trains two, a core each)
 
 
 def cli_args(overrides: dict) -> list[str]:

@@ -258,7 +258,8 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     config.validate(num_devices=len(devices))
     if config.splits_members and jax.process_count() > 1:  # a member's parameters must be on the writing process
         raise ValueError("run.population_split = 'members' trains in one process; with several processes "
-                         "use 'envs' (data parallel)")
+                         "train one seed (--run.num-seeds 1 --run.cpu-devices 1: the default preset trains two) or "
+                         "split the population's envs (--run.population-split envs)")
     return dataclasses.replace(_built_trainer(config, devices))
 
 
