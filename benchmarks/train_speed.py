@@ -1,6 +1,6 @@
 """Time from a cold start to a passing hover policy, per seed, for the training command.
 
-    python benchmarks/train_speed.py --seeds 0 1 2 3 4           # the default pipeline
+    python benchmarks/train_speed.py --seeds 10 12 14 16 18      # the default pipeline (two seeds a run)
     python benchmarks/train_speed.py --seeds 0 1 --preset quick --no-write
     python benchmarks/train_speed.py --seeds 2 -- --sac.n-step 1  # any training flag after --
 
@@ -13,8 +13,11 @@ command ends with its own SPEC hover check of the policy to fly (100 seeds, thro
 decides whether the seed passed (at the preset's `eval.pass_rmse`: 0.1 m, the hover check's, for
 paper_hover; 0.3 m for quick). The clock is the process's wall time less that check's; the whole
 command's time is given too. "SAC alone" is the time at which SAC's own evaluation
-passed, when it did. Median and worst over the seeds go to benchmarks/RESULTS.md (section
-train_speed) with the machine and its load.
+passed, when it did. For a population (`run.num_seeds` K > 1, the default preset's two seeds side
+by side) a run seeded S trains seeds S to S + K - 1 and the table names the member whose policy
+passed; give runs seeds K apart (`--seeds 10 12 14 16 18` for K = 2) so that no seed is trained in
+two runs. Median and worst over the runs go to benchmarks/RESULTS.md (section train_speed) with the
+machine and its load.
 """
 
 from __future__ import annotations
@@ -59,13 +62,14 @@ def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
     seconds = whole - check["seconds"]
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
+    member = int(float(rows[-1].get("eval_member") or 0))  # a population's best evaluated member (0: one seed)
     refined = (run_dir / "refine.csv").exists()
     refine_steps = 0
     if refined:
         with (run_dir / "refine.csv").open() as f:
             refine_steps = int(list(csv.DictReader(f))[-1]["iteration"])
     return {"seed": seed, "seconds": seconds, "whole_s": whole, "passed": check["passed"], "crashes": check["crashes"],
-            "rmse_worst": check["rmse_worst"], "sac_updates": int(rows[-1]["updates"]),
+            "rmse_worst": check["rmse_worst"], "sac_updates": int(rows[-1]["updates"]), "member_seed": seed + member,
             "sac_pass_s": _sac_pass_time(run_dir, load_preset(preset).eval.pass_rmse), "refine_steps": refine_steps,
             "policy": check["policy"], "load_1min": load}
 
@@ -84,7 +88,9 @@ def _summary(values: list[float | None], budget: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="paper_hover")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--seeds", nargs="+", type=int,
+                        help="run seeds (default: five runs whose members do not overlap, 0 2 4 6 8 for a "
+                             "population of two)")
     parser.add_argument("--root", help="where the runs are written (default: a temporary folder)")
     parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
     parser.add_argument("--section", help="the RESULTS.md section to write (default: train_speed for the "
@@ -93,6 +99,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(args.root or tempfile.mkdtemp(prefix="quadjax-train-speed-"))
     config = load_preset(args.preset)
+    args.seeds = args.seeds or [i * config.run.num_seeds for i in range(5)]
     section = args.section or ("train_speed" if args.preset == DEFAULT_PRESET else f"train_speed_{args.preset}")
     results = []
     for seed in args.seeds:
@@ -107,27 +114,32 @@ def main() -> None:
     pipeline = [r["seconds"] if r["passed"] else None for r in results]
     sac_alone = [r["sac_pass_s"] for r in results]
     seeds = " ".join(map(str, args.seeds))
+    population = config.run.num_seeds > 1 and not any(a.startswith("--run.num-seeds") for a in args.extra)
+    members = (f"; a population of {config.run.num_seeds} split by {config.run.population_split} over "
+               f"{config.run.cpu_devices} CPU devices: run seed S trains seeds S to S + {config.run.num_seeds - 1} "
+               "and stops when its best member passes" if population else "")
     lines = [
         f"Machine: {machine_description()}",
         f"Command: `python benchmarks/train_speed.py --preset {args.preset} --seeds {seeds}"
         + (f" -- {' '.join(args.extra)}" if args.extra else "") + "`",
         f"Preset: {args.preset} ({config.sac.num_envs} envs, {config.sac.updates_per_step} updates/step, "
         f"n-step {config.sac.n_step}, critic LayerNorm {config.sac.critic_layer_norm}, initial alpha "
-        f"{config.sac.init_alpha:g}; budget {budget}, then up to {config.refine.iterations} refinement steps; "
+        f"{config.sac.init_alpha:g}{members}; budget {budget}, then up to {config.refine.iterations} refinement steps; "
         f"evaluations on {config.eval.envs} starts" + (f", a pass confirmed on {config.eval.confirm} x "
                                                        f"{config.eval.envs} more" if config.eval.confirm else "")
         + ")",
         "",
         "| seed | cold start to a passing policy (s) | whole command, its hover check included (s) "
-        "| hover check of the policy to fly (100 seeds) | SAC alone passed at (s) | SAC updates | refinement steps "
-        "| load (1 min) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| hover check of the policy to fly (100 seeds) | SAC alone passed at (s) | SAC updates"
+        + (" (each member) | member flown" if population else "") + " | refinement steps | load (1 min) |",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if population else ""),
     ]
     for r in results:
         check = f"{'pass' if r['passed'] else 'FAIL'}: {r['crashes']} crashes, worst {r['rmse_worst']:.3f} m"
         sac = f"{r['sac_pass_s']:.0f}" if r["sac_pass_s"] is not None else "never"
-        lines.append(f"| {r['seed']} | {r['seconds']:.0f} | {r['whole_s']:.0f} | {check} | {sac} | {r['sac_updates']} "
-                     f"| {r['refine_steps']} | {r['load_1min']:.1f} |")
+        passed_by = f" | seed {r['member_seed']}" if population else ""
+        lines.append(f"| {r['seed']} | {r['seconds']:.0f} | {r['whole_s']:.0f} | {check} | {sac} | {r['sac_updates']}"
+                     f"{passed_by} | {r['refine_steps']} | {r['load_1min']:.1f} |")
     command = "Default pipeline" if args.preset == DEFAULT_PRESET else f"The {args.preset} command"
     lines += ["", f"{command}: {sum(p is not None for p in pipeline)} of {len(pipeline)} seeds pass; "
               f"{_summary(pipeline, budget)}.",
