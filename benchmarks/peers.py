@@ -633,7 +633,8 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
         elif not q_pass and results:
             lines += ["", f"quadjax did not pass within {args.budget_minutes:g} min, so the time ratios of the target "
                       "(5x the fastest peer, 50x SB3) cannot be measured in this run."]
-        lines += ["", "Settings: quadjax: the default preset (`train/paper_hover.toml`, see `TrainConfig`). "
+        lines += ["", "Settings: quadjax: the default preset (`train/paper_hover.toml`, see `TrainConfig`) with one "
+                  "seed. "
                   f"Brax SAC: {BRAX_SAC} (Brax's running observation normaliser, `wrap_for_training`). SB3 and SBX "
                   f"SAC: {SB3_SAC}, observations normalised by quadjax's fixed `observation_normalization`, one "
                   "`QuadrotorGymEnv` (Gymnasium). Every trainer learns on the default preset's training env "

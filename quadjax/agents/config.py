@@ -98,21 +98,23 @@ class RunConfig:
     """Seeds trained together in one program (a population, vmapped): member i is seeded with
     seed + i, and every evaluation keeps the best member's policy (fewest crashes, then lowest
     worst-seed rmse). Every member costs a full run's compute; on hardware with room to
-    spare (a GPU) they run side by side in the same program (not measured here yet)."""
+    spare (a GPU) they run side by side in the same program (not measured here yet). The default
+    preset trains 2, one per CPU device (population_split "members", cpu_devices 2)."""
     population_split: PopulationSplit = "envs"
     """How a population uses several devices: "envs" shares every member's envs, replay buffer and
     batch out between the devices (data parallel, as a single run does); "members" gives each
     device whole members (num_seeds a multiple of the devices) that train with no communication,
     each computing what its seed alone on one device would, to float32 rounding (so over a long
-    run their courses can part): on a 2-core CPU, `--run.num-seeds 2
-    --run.cpu-devices 2 --run.population-split members` trains two seeds side by side, one core each."""
+    run their courses can part): on a 2-core CPU, `--run.num-seeds 2 --run.cpu-devices 2
+    --run.population-split members` (the default preset's) trains two seeds side by side, one core each."""
     cpu_devices: int = 1
     """XLA CPU devices the command splits the machine into (`jax_num_cpu_devices`), for the
     trainer's data parallelism: the envs, replay buffer and batch are shared out between them
     and the gradients averaged (sac.num_envs and sac.batch_size must divide evenly). Only the
     CPU is split (a GPU run ignores it); set by `python -m quadjax.train` before JAX starts,
-    and kept in config.json so that `--resume` splits it the same way. Measured on a 2-core
-    CPU: benchmarks/RESULTS.md, train_speed_two_devices."""
+    and kept in config.json so that `--resume` splits it the same way. With a population split
+    by members, each device trains whole members instead. Measured on a 2-core CPU:
+    benchmarks/RESULTS.md, train_speed (two members) and train_speed_two_devices (one seed)."""
 
     @property
     def num_chunks(self) -> int:
