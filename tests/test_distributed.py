@@ -23,8 +23,9 @@ from quadjax.runs.distributed import use_cpu_devices
 def one_process(tmp_path_factory) -> tuple[Path, str]:
     """(run directory, stdout) of one process with two CPU devices: the training command with
     `--run.cpu-devices 2` (the two-process run's reference), then, in the same process, a
-    look inside the sharded trainer state, and a population split by members against its
-    seeds trained alone. One process for all: each costs an import and a trainer's compile."""
+    look inside the sharded trainer state, a population split by members against its seeds
+    trained alone, and that population trained and refined by `train()`. One process for all:
+    each costs an import and a trainer's compile."""
     root = tmp_path_factory.mktemp("one_process")
     run = root / "one"
     code = f"""
@@ -72,6 +73,23 @@ for member in (0, 1):
     other = alone[1 - member]
     assert max(np.max(np.abs(a - b)) for a, b in zip(got[:4], other[:4])) > 1e-2   # the other seed's learner differs
 print("members ok")
+
+# That population through the training loop, as the default preset runs it: SAC spends its budget
+# without passing, then the best member's actor is refined (its evaluations on the two-device mesh).
+import csv
+from pathlib import Path
+from quadjax.runs.training import train
+prun = train(cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members", "run.total_steps": 40,
+                                  "eval.every": 1, "refine.iterations": 2, "refine.chunk": 1, "refine.eval_every": 1,
+                                  "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 0}}),
+             run_dir=Path("population"), progress=False)
+with open(prun / "population.csv") as f:
+    logged = sorted({{(r["chunk"], r["seed"]) for r in csv.DictReader(f)}})
+assert logged == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")], logged  # both members, every evaluation
+with open(prun / "refine.csv") as f:
+    assert [r["iteration"] for r in csv.DictReader(f)] == ["0", "1", "2"]
+assert (prun / "refined_policy.npz").exists()
+print("population refined ok")
 """
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          capture_output=True, text=True, timeout=480, cwd=root)
@@ -85,6 +103,11 @@ def test_two_cpu_devices_shard_envs_and_batch(one_process):
 
 def test_a_population_split_by_members_trains_each_seed_on_its_own_device(one_process):
     assert "members ok" in one_process[1]
+
+
+def test_a_population_split_by_members_is_refined_after_its_budget(one_process):
+    """The default preset's path when SAC does not pass: train() logs both members, then refines."""
+    assert "population refined ok" in one_process[1]
 
 
 def _free_port() -> int:
