@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _report import machine_description, write_section  # noqa: E402
 
 from quadjax.agents.config import DEFAULT_PRESET, load_preset  # noqa: E402
+from quadjax.cli._tyro import parse_config  # noqa: E402
 
 
 def _sac_pass_time(run_dir: Path, pass_rmse: float) -> float | None:
@@ -98,7 +99,7 @@ def main() -> None:
     parser.add_argument("extra", nargs="*", help="training flags for every run (after --)")
     args = parser.parse_args()
     root = Path(args.root or tempfile.mkdtemp(prefix="quadjax-train-speed-"))
-    config = load_preset(args.preset)
+    config = parse_config(load_preset(args.preset), list(args.extra), "train_speed.py", "")  # what every run trains
     args.seeds = args.seeds or [i * config.run.num_seeds for i in range(5)]
     section = args.section or ("train_speed" if args.preset == DEFAULT_PRESET else f"train_speed_{args.preset}")
     results = []
@@ -114,7 +115,7 @@ def main() -> None:
     pipeline = [r["seconds"] if r["passed"] else None for r in results]
     sac_alone = [r["sac_pass_s"] for r in results]
     seeds = " ".join(map(str, args.seeds))
-    population = config.run.num_seeds > 1 and not any(a.startswith("--run.num-seeds") for a in args.extra)
+    population = config.run.num_seeds > 1
     members = (f"; a population of {config.run.num_seeds} split by {config.run.population_split} over "
                f"{config.run.cpu_devices} CPU devices: run seed S trains seeds S to S + {config.run.num_seeds - 1} "
                "and stops when its best member passes" if population else "")
