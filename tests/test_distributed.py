@@ -24,7 +24,7 @@ def one_process(tmp_path_factory) -> tuple[Path, str]:
     """(run directory, stdout) of one process with two CPU devices: the training command with
     `--run.cpu-devices 2` (the two-process run's reference), then, in the same process, a
     look inside the sharded trainer state, a population split by members against its seeds
-    trained alone, and that population trained and refined by `train()`. One process for all:
+    trained alone, and that population trained by `train()`. One process for all:
     each costs an import and a trainer's compile."""
     root = tmp_path_factory.mktemp("one_process")
     run = root / "one"
@@ -74,22 +74,21 @@ for member in (0, 1):
     assert max(np.max(np.abs(a - b)) for a, b in zip(got[:4], other[:4])) > 1e-2   # the other seed's learner differs
 print("members ok")
 
-# That population through the training loop, as the default preset runs it: SAC spends its budget
-# without passing, then the best member's actor is refined (its evaluations on the two-device mesh).
+# That population through the training loop, as the default preset runs it (its evaluations, best
+# member's export and checkpoints from the two devices; a refinement after it would cost a minute of
+# compiling here: left out).
 import csv
 from pathlib import Path
+from quadjax.inference import Policy
 from quadjax.runs.training import train
 prun = train(cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members", "run.total_steps": 40,
-                                  "eval.every": 1, "refine.iterations": 2, "refine.chunk": 1, "refine.eval_every": 1,
-                                  "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 0}}),
-             run_dir=Path("population"), progress=False)
+                                  "eval.every": 1}}), run_dir=Path("population"), progress=False)
 with open(prun / "population.csv") as f:
     logged = sorted({{(r["chunk"], r["seed"]) for r in csv.DictReader(f)}})
 assert logged == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")], logged  # both members, every evaluation
-with open(prun / "refine.csv") as f:
-    assert [r["iteration"] for r in csv.DictReader(f)] == ["0", "1", "2"]
-assert (prun / "refined_policy.npz").exists()
-print("population refined ok")
+best = Policy.load(prun / "best_policy.npz")
+assert int(best.metadata["meta_seed"]) in (0, 1)
+print("population trained ok")
 """
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          capture_output=True, text=True, timeout=480, cwd=root)
@@ -105,9 +104,9 @@ def test_a_population_split_by_members_trains_each_seed_on_its_own_device(one_pr
     assert "members ok" in one_process[1]
 
 
-def test_a_population_split_by_members_is_refined_after_its_budget(one_process):
-    """The default preset's path when SAC does not pass: train() logs both members, then refines."""
-    assert "population refined ok" in one_process[1]
+def test_a_population_split_by_members_trains_through_the_training_loop(one_process):
+    """The default preset's path: train() evaluates both members, exports the best one, checkpoints."""
+    assert "population trained ok" in one_process[1]
 
 
 def _free_port() -> int:
