@@ -50,8 +50,9 @@ def _sac_pass_time(run_dir: Path, pass_rmse: float) -> float | None:
     return None
 
 
-def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
-    """One cold-start training run of `preset` with `seed`; its times and hover check."""
+def run_seed(preset: str, seed: int, extra: list[str], root: Path, pass_rmse: float) -> dict:
+    """One cold-start training run of `preset` with `seed` (and the flags `extra`); its times and
+    hover check, and when SAC's own evaluation first passed at `pass_rmse`."""
     run_dir = root / f"{preset}-seed{seed}"
     cmd = [sys.executable, "-m", "quadjax.train", "--preset", preset, "--no-progress", "--run-dir", str(run_dir),
            "--run.seed", str(seed), "--eval.stop-on-pass", *extra]
@@ -71,7 +72,7 @@ def run_seed(preset: str, seed: int, extra: list[str], root: Path) -> dict:
             refine_steps = int(list(csv.DictReader(f))[-1]["iteration"])
     return {"seed": seed, "seconds": seconds, "whole_s": whole, "passed": check["passed"], "crashes": check["crashes"],
             "rmse_worst": check["rmse_worst"], "sac_updates": int(rows[-1]["updates"]), "member_seed": seed + member,
-            "sac_pass_s": _sac_pass_time(run_dir, load_preset(preset).eval.pass_rmse), "refine_steps": refine_steps,
+            "sac_pass_s": _sac_pass_time(run_dir, pass_rmse), "refine_steps": refine_steps,
             "policy": check["policy"], "load_1min": load}
 
 
@@ -104,7 +105,7 @@ def main() -> None:
     section = args.section or ("train_speed" if args.preset == DEFAULT_PRESET else f"train_speed_{args.preset}")
     results = []
     for seed in args.seeds:
-        r = run_seed(args.preset, seed, args.extra, root)
+        r = run_seed(args.preset, seed, args.extra, root, config.eval.pass_rmse)
         results.append(r)
         sac = f"{r['sac_pass_s']:.0f} s" if r["sac_pass_s"] is not None else "never"
         print(f"seed {seed}: {r['seconds']:.0f} s, hover check {'passed' if r['passed'] else 'FAILED'} "
