@@ -6,10 +6,14 @@ command runs); tests/test_pins.py recomputes the hover checks and compares, test
 the short run (whose files its refinement test reads too: one training run for both). The
 figures are floats printed by repr, so "equal" means the same bits.
 
-The last bits depend on the CPU's vector instructions: XLA's CPU compiler and NumPy's kernels
-vectorise sums to the widest registers the CPU has, and a sum taken in another order rounds
-differently. The pins are therefore one set per `machine()` (the architecture and, on x86-64,
-its microarchitecture level: v4 has AVX-512, v3 AVX2 and FMA), each compared bit for bit. On a
+The last bits depend on the CPU's vector instructions: XLA's CPU compiler and OpenBLAS (NumPy's
+matmuls, which the exported policy's runtime flies with) vectorise sums to the registers they
+choose, and a sum taken in another order rounds differently. The pins are therefore one set per
+kind of machine, each compared bit for bit: the short run (XLA) under `machine()`, the architecture
+and, on x86-64, the microarchitecture level XLA compiles for (v4 has AVX-512, v3 AVX2 and FMA); the
+hover checks (NumPy policies) under `blas_machine()`, the level of the kernel OpenBLAS picked, which
+need not be the CPU's (on an AMD EPYC of family 26, with AVX-512, OpenBLAS 0.3.31 picks its AVX2
+Haswell kernel: there the short run gives the v4 figures and the hover checks the v3 ones). On a
 machine whose set is not recorded the figures are compared to each recorded set to
 `UNRECORDED_RTOL`, with a warning that says how to record them."""
 
@@ -68,16 +72,39 @@ def machine() -> str:
     return "x86_64-v3" if has.get("AVX2") and has.get("FMA3") else "x86_64"
 
 
+OPENBLAS_LEVELS = {"skylakex": "x86_64-v4", "cooperlake": "x86_64-v4", "sapphirerapids": "x86_64-v4",
+                   "haswell": "x86_64-v3", "zen": "x86_64-v3"}
+"""The x86-64 level of OpenBLAS's kernels by the core name it reports (its AVX-512 and AVX2 ones)."""
+
+
+def blas_machine() -> str:
+    """The key of the hover checks' pins: the level of the kernel NumPy's OpenBLAS runs here
+    (threadpoolctl reads its core name), or the bare architecture when it is not a known one."""
+    arch = platform.machine()
+    if arch not in ("x86_64", "AMD64"):
+        return arch
+    from threadpoolctl import threadpool_info
+
+    cores = [str(lib.get("architecture", "")).lower() for lib in threadpool_info()
+             if lib.get("internal_api") == "openblas"]
+    return OPENBLAS_LEVELS.get(cores[0], arch) if cores else arch
+
+
+SECTION_MACHINE = {"short_run": machine, "hover_checks": blas_machine}
+"""Which key each section's figures are recorded under: what computes them decides their bits."""
+
+
 def recorded() -> dict[str, dict]:
     """Every recorded set of figures, by `machine()`."""
     return json.loads(PINS.read_text())
 
 
 def check(section: str, got: dict) -> None:
-    """Assert that `got` is this machine's pinned `section` bit for bit or, with no set recorded
-    for this machine, that it matches a recorded set to `UNRECORDED_RTOL` (with a warning)."""
+    """Assert that `got` is this machine's pinned `section` bit for bit (the set of its
+    `SECTION_MACHINE` key) or, with no set recorded for that key, that it matches a recorded
+    set to `UNRECORDED_RTOL` (with a warning)."""
     sets = recorded()
-    key = machine()
+    key = SECTION_MACHINE[section]()
     if key in sets:
         assert got == sets[key][section], f"{section}: not the figures pinned for {key}"
         return
@@ -160,6 +187,8 @@ if __name__ == "__main__":
     if "--default-xla" not in sys.argv:  # the tests' XLA settings (conftest.py), so the test compares like with like
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
     sets = recorded() if PINS.exists() else {}
-    sets[machine()] = compute()
+    for section, figures in compute().items():
+        key = SECTION_MACHINE[section]()
+        sets.setdefault(key, {})[section] = figures
+        print(f"wrote the {key} {section} of {PINS}", file=sys.stderr)
     PINS.write_text(json.dumps(sets, indent=1) + "\n")
-    print(f"wrote the {machine()} set of {PINS}", file=sys.stderr)

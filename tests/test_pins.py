@@ -2,7 +2,8 @@
 code must leave them bit for bit unchanged (`python tests/pins.py` rewrites them when a
 change is meant to alter the numbers, and the commit says why). The short run's rows are
 compared in tests/test_refine.py, whose refinement test reads that same run's files. One set
-per kind of CPU (`pins.machine()`): the last bits depend on its vector instructions."""
+per kind of machine (`pins.machine()` for the short run, `pins.blas_machine()` for the hover checks):
+the last bits depend on the vector instructions of what computes them."""
 
 import json
 
@@ -23,11 +24,11 @@ def test_pins_are_one_set_per_machine_and_the_check_tells_bits_from_rounding(mon
     want = sets["x86_64-v4"]["hover_checks"]
     rounded = json.loads(json.dumps(want))
     rounded["paper_hover"]["rmse_worst"] = repr(float(want["paper_hover"]["rmse_worst"]) * (1 + 1e-6))
-    monkeypatch.setattr(pins, "machine", lambda: "x86_64-v4")
+    monkeypatch.setitem(pins.SECTION_MACHINE, "hover_checks", lambda: "x86_64-v4")
     pins.check("hover_checks", want)
     with pytest.raises(AssertionError, match="not the figures pinned for x86_64-v4"):
         pins.check("hover_checks", rounded)  # a recorded machine: bits
-    monkeypatch.setattr(pins, "machine", lambda: "riscv64")
+    monkeypatch.setitem(pins.SECTION_MACHINE, "hover_checks", lambda: "riscv64")
     with pytest.warns(UserWarning, match=r"no pins recorded for this machine \(riscv64\)"):
         pins.check("hover_checks", rounded)  # elsewhere: rounding passes ...
     for name, value in (("rmse_worst", repr(float(want["paper_hover"]["rmse_worst"]) * 1.01)), ("crashes", "1")):

@@ -390,9 +390,12 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
             source = best if best is not None else {"env_steps": int(counters.env_steps),
                                                     "updates": int(counters.updates)}
             last_actor = trainer.member(trainer.policy_params(state), 0)
+            reuse = trainer.population > 1 and distributed.process_count() == 1
             refine_run(trainer, run_dir, last_actor if best_actor is None else best_actor,
                        progress=progress, metadata={"env_steps": int(source["env_steps"]),
-                                                    "updates": int(source["updates"])})
+                                                    "updates": int(source["updates"])},
+                       population_shardings=jax.tree.map(lambda x: x.sharding, trainer.policy_params(state))
+                       if reuse else None)
     except KeyboardInterrupt:
         print(f"\ninterrupted; resume with: python -m quadjax.train --resume {run_dir}", file=sys.stderr)
         raise
@@ -428,7 +431,8 @@ def _best_actor(run_dir: Path, trainer, state) -> Any:
 
 
 def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: bool = True,
-               iterations: int | None = None, metadata: dict | None = None) -> Path:
+               iterations: int | None = None, metadata: dict | None = None,
+               population_shardings: Any = None) -> Path:
     """Refine `actor_params` through the simulator (`quadjax.agents.refine`), evaluating every
     `refine.eval_every` chunks on one fixed set of seeds; writes `refine.csv` and
     `refined_policy.npz`: the best evaluation (fewest crashes, then lowest worst-seed rmse),
@@ -437,21 +441,33 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     cannot be saved, the crash count stalls and the best stays early: judge the last one with
     `quadjax.report.scenarios`); with `refine.keep_evaluated`, every evaluated iterate in
     `refine_policies/`. `metadata`
-    (for example the SAC counts of the starting policy) goes into the exported file. Returns its path."""
+    (for example the SAC counts of the starting policy) goes into the exported file.
+    `population_shardings`: for a population trained in this process, the shardings of its policy
+    parameters, to evaluate through the population's compiled evaluator. Returns the policy's path."""
     config = trainer.config
     iterations = config.refine.iterations if iterations is None else iterations
     eval_key = jax.random.PRNGKey(config.run.seed + 2_000_003)  # the same seeds for every evaluation
     csv_path, out = run_dir / "refine.csv", run_dir / "refined_policy.npz"
     # SAC's evaluations took the actor replicated over the trainer's devices: placed the same way, the
     # refinement's run the evaluator SAC compiled (a restored or refined actor would be another program).
+    # A population's SAC compiled only its members' evaluator: given the shardings its parameters had
+    # (`population_shardings`), every member flies the one actor there (the figures of member 0), which
+    # spares compiling a one-learner evaluator (about 12 s on 2 CPU cores).
     # With several processes the refinement runs on process 0 alone, off the shared mesh.
+    as_members = population_shardings is not None
     placement = NamedSharding(trainer.mesh, PartitionSpec()) if distributed.process_count() == 1 else None
 
     def evaluate(params) -> dict:
         """The `eval_*` figures of `params` on the refinement's seeds (eval.confirm's more when it passes)."""
-        params = params if placement is None else jax.device_put(params, placement)
+        if as_members:
+            params = jax.device_put(jax.tree.map(lambda x: np.broadcast_to(x, (trainer.population, *np.shape(x))),
+                                                 jax.device_get(params)), population_shardings)
+        elif placement is not None:
+            params = jax.device_put(params, placement)
 
         def fly(key: jax.Array) -> dict:
+            if as_members:
+                return {k: float(v[0]) for k, v in jax.device_get(trainer.evaluate_members(params, key)).items()}
             return {k: float(v) for k, v in jax.device_get(trainer.evaluate(params, key)).items()}
 
         row = fly(eval_key)
