@@ -89,6 +89,20 @@ assert logged == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")], logged  # bot
 best = Policy.load(prun / "best_policy.npz")
 assert int(best.metadata["meta_seed"]) in (0, 1)
 print("population trained ok")
+
+# The refinement after a population flies its evaluations through the population's compiled
+# evaluator (every member flying the refined actor; member 0's figures): no one-learner evaluator.
+from quadjax.runs.training import refine_run
+params = pop.policy_params(pstate)
+programs = pop.evaluate_members._cache_size()
+refine_run(pop, prun, jax.device_get(pop.member(params, 0)), progress=False, iterations=0,
+           population_shardings=jax.tree.map(lambda x: x.sharding, params))
+assert pop.evaluate_members._cache_size() == programs and pop.evaluate._cache_size() == 0
+with open(prun / "refine.csv") as f:
+    start = next(csv.DictReader(f))
+want = pop.evaluate_members(params, jax.random.PRNGKey(cfg.run.seed + 2_000_003))  # refine_run's seeds
+assert float(start["eval_return"]) == float(want["eval_return"][0]), (start, want)
+print("population refinement evaluator ok")
 """
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "JAX_PLATFORMS": "cpu"},
                          capture_output=True, text=True, timeout=480, cwd=root)
@@ -107,6 +121,10 @@ def test_a_population_split_by_members_trains_each_seed_on_its_own_device(one_pr
 def test_a_population_split_by_members_trains_through_the_training_loop(one_process):
     """The default preset's path: train() evaluates both members, exports the best one, checkpoints."""
     assert "population trained ok" in one_process[1]
+
+
+def test_the_refinement_after_a_population_reuses_its_compiled_evaluator(one_process):
+    assert "population refinement evaluator ok" in one_process[1]
 
 
 def _free_port() -> int:
