@@ -44,11 +44,17 @@ def machine_description() -> str:
 
     cpu = platform.processor() or platform.machine()
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
+        info = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().split("\n\n")[0].splitlines()
+                    if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        cpu = info.get("model name", cpu)
+        # Two CPUs of one model name can differ (an AMD EPYC of family 25 has AVX2, one of family 26
+        # AVX-512), and with them the speed and the last bits of a float sum: name which one.
+        flags = set(info.get("flags", "").split())
+        isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
+        detail = [f"family {info['cpu family']} model {info['model']}" if "cpu family" in info else "", isa]
+        cpu += f" ({', '.join(d for d in detail if d)})" if any(detail) else ""
+    except (OSError, ValueError):
         pass
     mem = ""
     try:
