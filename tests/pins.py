@@ -95,7 +95,7 @@ SECTION_MACHINE = {"short_run": machine, "hover_checks": blas_machine}
 
 
 def recorded() -> dict[str, dict]:
-    """Every recorded set of figures, by `machine()`."""
+    """Every recorded set of figures, by machine key (each section under its `SECTION_MACHINE` key)."""
     return json.loads(PINS.read_text())
 
 
