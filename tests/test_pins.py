@@ -36,3 +36,19 @@ def test_pins_are_one_set_per_machine_and_the_check_tells_bits_from_rounding(mon
         wrong["paper_hover"][name] = value
         with pytest.warns(UserWarning), pytest.raises(AssertionError, match=f"paper_hover/{name}"):
             pins.check("hover_checks", wrong)  # ... and a real change does not
+
+
+def test_the_hover_checks_are_keyed_by_the_kernel_openblas_runs(monkeypatch):
+    """blas_machine(): the level of OpenBLAS's kernel by the core name threadpoolctl reports (an AVX-512
+    CPU can run the AVX2 Haswell kernel), the bare architecture for an unknown or absent OpenBLAS."""
+    import threadpoolctl
+
+    monkeypatch.setattr(pins.platform, "machine", lambda: "x86_64")
+    for core, key in (("SkylakeX", "x86_64-v4"), ("Haswell", "x86_64-v3"), ("Zen", "x86_64-v3"),
+                      ("Prescott", "x86_64")):
+        monkeypatch.setattr(threadpoolctl, "threadpool_info",
+                            lambda core=core: [{"internal_api": "openblas", "architecture": core}])
+        assert pins.blas_machine() == key, core
+    monkeypatch.setattr(threadpoolctl, "threadpool_info", lambda: [{"internal_api": "mkl"}])
+    assert pins.blas_machine() == "x86_64"
+    assert pins.SECTION_MACHINE == {"short_run": pins.machine, "hover_checks": pins.blas_machine}
