@@ -52,8 +52,10 @@ def machine_description() -> str:
         # AVX-512), and with them the speed and the last bits of a float sum: name which one.
         flags = set(info.get("flags", "").split())
         isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else ""
-        detail = [f"family {info['cpu family']} model {info['model']}" if "cpu family" in info else "", isa]
-        cpu += f" ({', '.join(d for d in detail if d)})" if any(detail) else ""
+        detail = [f"family {info['cpu family']} model {info.get('model', '?')}"] if "cpu family" in info else []
+        detail += [isa] if isa else []
+        if detail:
+            cpu += f" ({', '.join(detail)})"
     except (OSError, ValueError):
         pass
     mem = ""

@@ -452,7 +452,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     # refinement's run the evaluator SAC compiled (a restored or refined actor would be another program).
     # A population's SAC compiled only its members' evaluator: given the shardings its parameters had
     # (`population_shardings`), every member flies the one actor there (the figures of member 0), which
-    # spares compiling a one-learner evaluator (about 12 s on 2 CPU cores).
+    # spares compiling a one-learner evaluator.
     # With several processes the refinement runs on process 0 alone, off the shared mesh.
     as_members = population_shardings is not None
     placement = NamedSharding(trainer.mesh, PartitionSpec()) if distributed.process_count() == 1 else None
