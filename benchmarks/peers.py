@@ -18,8 +18,9 @@ Trainers, each in its own process (peak memory = that process's maximum resident
 
 1. quadjax: `quadjax.agents.sac.trainer` with the default preset and one seed (the preset trains two
    side by side, one per core; every peer here trains one): SAC, and a checked policy with
-   at most REFINE_MAX_CRASHES crashing seeds refined for the preset's `refine_iterations` steps
-   (`quadjax.agents.refine`, on the clock) and checked again.
+   at most REFINE_MAX_CRASHES crashing seeds refined for up to the preset's `refine.iterations` steps
+   (`quadjax.agents.refine`, on the clock), checked every `refine.eval_every` chunks and stopped
+   at the first iterate that passes, as the default pipeline stops at its first passing evaluation.
 2. Brax SAC: `brax.training.agents.sac.train` on `QuadrotorEnv` with
    `wrap_env_fn=quadjax.task.wrappers.wrap_for_training`; settings in BRAX_SAC below.
 3. SBX SAC (Stable-Baselines-Jax) through `quadjax.task.gymnasium_env.QuadrotorGymEnv`.
@@ -201,9 +202,12 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
                 break
             # The default pipeline refines SAC's policy through the simulator (on the clock); a policy
             # that crashes from a few starts is worth it (the refinement's fresh failures repair those).
+            # As the pipeline stops at its first passing evaluation, the refinement stops at the first
+            # iterate that passes the check, judged every refine.eval_every chunks.
             if config.refine.iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
-                refined = refine_params(trainer, actor, config.refine.iterations, config.run.seed, refiner_cache)
-                if clock.check(export(refined), steps, updates):
+                refine_params(trainer, actor, config.refine.iterations, config.run.seed, refiner_cache,
+                              stop=lambda params, s=steps, u=updates: clock.check(export(params), s, u))
+                if clock.history[-1]["passed"] or clock.over():
                     break
     steady = chunk_s[1:] or chunk_s
     per_chunk = sum(steady) / len(steady)

@@ -10,7 +10,7 @@ import pins
 import pytest
 
 from quadjax.agents.config import load_preset
-from quadjax.agents.refine import RefineSettings, actor_params_from_policy, make_refiner
+from quadjax.agents.refine import RefineSettings, actor_params_from_policy, make_refiner, refine_params
 from quadjax.agents.sac.trainer import make_trainer
 from quadjax.cli.refine import main
 from quadjax.policy.networks import deterministic_action
@@ -193,6 +193,31 @@ def test_refine_clip_gradient_changes_the_gradient_not_the_flights(hover):
     difference = sum(float(jnp.sum(jnp.abs(a - b))) for a, b in
                      zip(jax.tree.leaves(grads), jax.tree.leaves(leaky_grads), strict=True))
     assert difference > 1e-3 * sum(float(jnp.sum(jnp.abs(g))) for g in jax.tree.leaves(grads))
+
+
+def test_refine_params_stops_at_the_first_iterate_its_caller_accepts(hover):
+    """refine_params with `stop`: the caller judges the iterate every refine.eval_every chunks and
+    after the last, and the refinement ends at the first one accepted (benchmarks/peers.py's
+    quadjax runner, as the default pipeline ends at its first passing evaluation)."""
+    refiner = hover.refiner()
+    assert (hover.config.refine.chunk, hover.config.refine.eval_every) == (2, 4)  # 20 steps: 10 chunks
+    state, iterates = refiner.init(hover.actor, jax.random.PRNGKey(3_000_017)), []  # refine_params' key for seed 0
+    for _ in range(10):
+        state, _ = refiner.chunk(state)
+        iterates.append(jax.device_get(state.actor))
+
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+    judged = []
+    got = refine_params(hover.trainer, hover.actor, 20, cache={"refiner": refiner},
+                        stop=lambda params: judged.append(params) or len(judged) == 2)
+    assert len(judged) == 2 and same(judged[0], iterates[3]) and same(got, iterates[7])
+    judged.clear()  # never accepted: judged after chunks 4, 8 and 10, and the last iterate returned
+    got = refine_params(hover.trainer, hover.actor, 20, cache={"refiner": refiner},
+                        stop=lambda params: judged.append(params) or False)
+    assert len(judged) == 3 and same(judged[1], iterates[7]) and same(got, iterates[9])
+    assert same(refine_params(hover.trainer, hover.actor, 20, cache={"refiner": refiner}), iterates[9])
 
 
 def test_training_with_refinement_writes_the_refined_policy_and_the_pinned_rows(tmp_path):

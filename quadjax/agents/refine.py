@@ -245,18 +245,26 @@ def trainer_refiner(trainer: Any) -> Refiner:
     return make_refiner(trainer.config, trainer.env, policy)
 
 
-def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, cache: dict | None = None) -> Any:
-    """`actor_params` refined for `steps` steps on the trainer's task, with no evaluation
-    (the caller judges the result, for example by the hover check). `cache` (a dict kept by
-    the caller) holds the compiled refiner between calls."""
+def refine_params(trainer: Any, actor_params: Any, steps: int, seed: int = 0, cache: dict | None = None,
+                  stop: Callable[[Any], bool] | None = None) -> Any:
+    """`actor_params` refined for `steps` steps on the trainer's task, with no evaluation of its
+    own (the caller judges the result, for example by the hover check). With `stop`, the caller
+    judges the iterate (host parameters) every `refine.eval_every` chunks and after the last, and
+    the refinement ends at the first iterate `stop` accepts, as `eval.stop_on_pass` ends a run's.
+    `cache` (a dict kept by the caller) holds the compiled refiner between calls."""
     config = trainer.config
     cache = {} if cache is None else cache
     if "refiner" not in cache:
         cache["refiner"] = trainer_refiner(trainer)
     refiner = cache["refiner"]
     state = refiner.init(actor_params, jax.random.PRNGKey(seed + 3_000_017))
-    for _ in range(-(-steps // config.refine.chunk)):
+    chunks = -(-steps // config.refine.chunk)
+    for c in range(chunks):
         state, _ = refiner.chunk(state)
+        if stop is not None and ((c + 1) % config.refine.eval_every == 0 or c == chunks - 1):
+            params = jax.device_get(state.actor)
+            if stop(params):
+                return params
     return jax.device_get(state.actor)
 
 
