@@ -1,5 +1,7 @@
 """Sum the compile logs written through sitecustomize.py: XLA compile time by program name and by
-test, tracing and lowering time by test, persistent-cache hits (see README.md).
+test, tracing and lowering time by test, persistent-cache hits, and the programs compiled more than
+once (the same persistent-cache key missed again, in one process or another), which sharing could
+save (see README.md).
 
     python experiments/suite_compile/analyze.py [LOG_DIR]
 """
@@ -12,6 +14,9 @@ import sys
 from pathlib import Path
 
 COMPILED = re.compile(r"Finished XLA compilation of (\S+) in ([0-9.e-]+) sec")
+MISSED = re.compile(r"PERSISTENT COMPILATION CACHE MISS for '(\S+)' with key '(\S+)'")
+UNWRITTEN = re.compile(r"Not writing persistent cache entry "
+                       r"(?:for '\S+' because it (uses host|took <)|since (process))")
 TRACED = re.compile(r"Finished (?:tracing \+ transforming \S+ for pjit|jaxpr to MLIR module conversion \S+) in "
                     r"([0-9.e-]+) sec")
 
@@ -33,6 +38,37 @@ def read(log_dir: Path) -> tuple[list[tuple[str, str, float]], dict[str, float],
     return compiles, traced, hits
 
 
+def repeats(log_dir: Path) -> tuple[list[tuple[str, str, float, str]], int]:
+    """(test, program, compile seconds, why it was not served) of every compile whose cache key had
+    missed before, in any process; and how many distinct keys were compiled. A miss is paired with
+    the next compile its process finishes; why: the first compile's reason for not writing its entry
+    ("took <": under the minimum compile time, "uses host": a host callback, "process": not
+    process 0), or "written" when the first one was written (a race: both compiled at once)."""
+    first_reason: dict[str, str] = {}
+    again = []
+    for path in sorted(log_dir.glob("*.log")):
+        missed = compiled = None  # the key of the miss awaiting its compile; of the last compile
+        for line in path.read_text(errors="replace").splitlines():
+            parts = line.split("\t", 3)
+            if len(parts) < 4:
+                continue
+            test, message = parts[2].split(" ")[0], parts[3]
+            if m := MISSED.match(message):
+                missed = m.group(2)
+            elif (m := COMPILED.match(message)) and missed is not None:
+                if missed in first_reason:
+                    again.append((test, m.group(1), float(m.group(2)), first_reason[missed]))
+                    compiled = None
+                else:
+                    first_reason[missed] = "written"
+                    compiled = missed
+                missed = None
+            elif (m := UNWRITTEN.match(message)) and compiled is not None:
+                first_reason[compiled] = m.group(1) or m.group(2)
+                compiled = None
+    return again, len(first_reason)
+
+
 def main() -> None:
     log_dir = Path(sys.argv[1] if len(sys.argv) > 1 else "/tmp/suite_compile_logs")
     compiles, traced, hits = read(log_dir)
@@ -44,6 +80,17 @@ def main() -> None:
     print("\ncompile s  count  max s  program")
     for name, times in sorted(by_name.items(), key=lambda kv: -sum(kv[1]))[:20]:
         print(f"{sum(times):9.1f} {len(times):6d} {max(times):6.1f}  {name}")
+    again, distinct = repeats(log_dir)
+    print(f"\n{distinct} distinct cache keys; {len(again)} compiled again, {sum(a[2] for a in again):.0f} s")
+    why = collections.Counter()
+    for _, _, seconds, reason in again:
+        why[reason] += seconds
+    print("  by why the first compile's entry was not there: " + ", ".join(f"{r} {s:.0f} s" for r, s in why.items()))
+    again_by_test = collections.Counter()
+    for test, name, seconds, reason in again:
+        again_by_test[(test, name, reason)] += seconds
+    for (test, name, reason), seconds in again_by_test.most_common(15):
+        print(f"{seconds:9.1f}  {name} ({reason})  {test}")
     by_test = collections.Counter()
     for test, _, seconds in compiles:
         by_test[test] += seconds
