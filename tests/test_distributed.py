@@ -33,9 +33,11 @@ import jax, numpy as np
 from quadjax.cli.train import main
 assert main({["--no-progress", "--no-check", "--run-dir", str(run), *TINY_ARGS, "--run.cpu-devices", "2"]!r}) == 0
 assert jax.device_count() == 2                            # the option split the CPU before JAX started
-from quadjax.agents.config import load_preset
+from quadjax.agents.config import TrainConfig, load_preset
 from quadjax.agents.sac.trainer import make_trainer
-cfg = load_preset("paper_hover").with_overrides({TINY!r})
+# The command's own config, so that make_trainer hands back the trainer it traced (no second trace).
+cfg = load_preset("paper_hover").with_overrides({{**{TINY!r}, "run.cpu_devices": 2}})
+assert cfg == TrainConfig.load({str(run / "config.json")!r})
 tr = make_trainer(cfg)
 state = tr.init(jax.random.PRNGKey(0))
 for _ in range(2):
@@ -49,7 +51,10 @@ print("ok", int(state.replicated.updates))
 
 # A population of two split by members: one learner per device, each training as its seed alone
 # on one device (to float32 rounding: vmap may group a reduction otherwise), and not as the other.
-pop = make_trainer(cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members"}}))
+# Its config is the one train() runs below (40 steps, an evaluation every chunk): one trace for both.
+pop_cfg = cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members", "run.total_steps": 40,
+                              "eval.every": 1}})
+pop = make_trainer(pop_cfg)
 pstate = pop.init(pop.initial_key())
 for _ in range(2):
     pstate, pm = pop.chunk(pstate)
@@ -59,9 +64,9 @@ assert kernel.addressable_shards[0].data.shape[0] == 1
 figures = pop.evaluate_members(pop.policy_params(pstate), jax.random.PRNGKey(3))
 assert figures["eval_crashes"].shape == (2,) and len(figures["eval_crashes"].sharding.device_set) == 2
 alone = []
+single = make_trainer(cfg, devices=jax.devices()[:1])  # seed s alone: init from PRNGKey(s), as run.seed = s does
 for seed in (0, 1):
-    single = make_trainer(cfg.with_overrides({{"run.seed": seed}}), devices=jax.devices()[:1])
-    s1 = single.init(single.initial_key())
+    s1 = single.init(jax.random.PRNGKey(seed))
     for _ in range(2):
         s1, m1 = single.chunk(s1)
     alone.append(jax.tree_util.tree_leaves(jax.device_get(s1.replicated)))
@@ -81,8 +86,7 @@ import csv
 from pathlib import Path
 from quadjax.inference import Policy
 from quadjax.runs.training import train
-prun = train(cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members", "run.total_steps": 40,
-                                  "eval.every": 1}}), run_dir=Path("population"), progress=False)
+prun = train(pop_cfg, run_dir=Path("population"), progress=False)
 with open(prun / "population.csv") as f:
     logged = sorted({{(r["chunk"], r["seed"]) for r in csv.DictReader(f)}})
 assert logged == [("0", "0"), ("0", "1"), ("1", "0"), ("1", "1")], logged  # both members, every evaluation

@@ -98,11 +98,16 @@ def test_corner_high_sets_how_often_each_factor_sits_at_its_high_end():
         randomize_params(keys[0], nominal, 1.0, {"mass": 1.5})
 
 
-def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
+def _drawn_mass(config, n: int) -> np.ndarray:
+    """The masses of `n` vehicles drawn by `config`'s randomiser: what the trainer gives its env,
+    whose reset draws each episode's vehicle from it (test_robust_preset_draws_what_the_issue_asks)."""
+    draw = jax.jit(jax.vmap(config.vehicle.randomizer(), in_axes=(0, None)))
+    return np.asarray(draw(jax.random.split(jax.random.PRNGKey(0), n), make_params("paper")).mass)
+
+
+def test_param_corner_fraction_config_reaches_the_randomizer_and_is_checked():
     config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0})
-    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
-    mass = np.asarray(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
-    scale = mass / 1.2
+    scale = _drawn_mass(config, 16) / 1.2
     assert np.all(np.isclose(scale, 0.8) | np.isclose(scale, 1.2)) and len(set(scale.tolist())) == 2
     assert load_preset("paper_hover").vehicle.randomizer() is None
     with pytest.raises(ValueError, match=r"vehicle\.corner_fraction"):
@@ -111,9 +116,7 @@ def test_param_corner_fraction_config_reaches_the_env_and_is_checked():
         load_preset("paper_hover").replace(**{"vehicle.corner_fraction": 0.5}).validate()
     # vehicle.corner_high, in PARAM_SCALE_RANGES order, reaches the randomiser.
     low_mass = config.replace(**{"vehicle.corner_high": (0.0, 0.5, 0.5, 0.5, 0.5, 0.5)})
-    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=low_mass.vehicle.randomizer())
-    mass = np.asarray(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 16)).info["params"].mass)
-    np.testing.assert_allclose(mass, 0.8 * 1.2, rtol=1e-6)
+    np.testing.assert_allclose(_drawn_mass(low_mass, 16), 0.8 * 1.2, rtol=1e-6)
     for bad in ((0.5,) * 5, (0.5,) * 5 + (1.2,)):
         with pytest.raises(ValueError, match=r"vehicle\.corner_high.*mass, inertia, k_thrust"):
             config.replace(**{"vehicle.corner_high": bad}).validate()
@@ -138,9 +141,7 @@ def test_corner_spread_draws_corner_vehicles_near_their_corner():
         assert inward.max() > 0.24 and inward.min() < 0.01 and 0.1 < inward.mean() < 0.15, name
     assert 0.87 < np.isclose(exact["mass"], 1.2).mean() < 0.93
     config = load_preset("robust").replace(**{"vehicle.corner_fraction": 1.0, "vehicle.corner_spread": 0.25})
-    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
-    reset = jax.jit(jax.vmap(env.reset))
-    mass = np.asarray(reset(jax.random.split(jax.random.PRNGKey(0), 64)).info["params"].mass) / 1.2
+    mass = _drawn_mass(config, 64) / 1.2
     assert np.all((mass <= 0.9 + 1e-6) | (mass >= 1.1 - 1e-6)) and len(set(mass.tolist())) > 30
     with pytest.raises(ValueError, match=r"vehicle\.corner_spread.*in \[0, 0.5\]"):
         config.replace(**{"vehicle.corner_spread": 0.6}).validate()
@@ -236,10 +237,9 @@ def test_robust_preset_draws_what_the_issue_asks():
     assert config.vehicle.randomize
     assert config.task.start == UPSET_START
     assert "random" in config.task.trajectories and "hover" in config.task.trajectories
-    from quadjax.sim.randomization import randomize_params as fn
-
-    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=fn)
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+    # The preset's randomiser reaches the env: every episode's reset draws its own vehicle.
+    env = QuadrotorEnv(config.task, make_params("paper"), randomize_params=config.vehicle.randomizer())
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 64))
     assert len(np.unique(np.asarray(states.info["params"].mass))) == 64
     assert set(np.asarray(states.info["failed_rotor"]).tolist()) == {1, 2, 3, 4}
     with pytest.raises(ValueError, match=r"vehicle\.randomize must be true or false"):

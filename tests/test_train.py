@@ -18,7 +18,7 @@ import tqdm.auto
 import tqdm.std
 
 from quadjax.agents.config import TrainConfig, list_presets, load_preset
-from quadjax.agents.sac.trainer import make_trainer
+from quadjax.agents.sac.trainer import SACSettings, _built_trainer, make_trainer, program_config
 from quadjax.cli.train import main
 from quadjax.policy.runtime import Policy
 from quadjax.runs.background import BackgroundWriter, host_snapshot
@@ -376,18 +376,35 @@ def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
         warm_start(fresh, tmp_path / "missing")
 
 
-def test_runs_that_differ_only_in_sac_settings_share_one_chunk_program():
+def test_runs_that_differ_only_in_sac_settings_and_bookkeeping_share_one_trainer():
     """Learning rates, the warm-up, the actor average and a warm start are values of the chunk
-    (`SACSettings`), not constants: such runs lower to one program, which the compilation cache then
-    serves (the divergence test below shows the values are used: a huge learning rate blows up)."""
+    (`SACSettings`), not constants, and the run's bookkeeping, evaluation schedule and refinement
+    build no program: such configs get the functions one trainer traced (`program_config`), with
+    their own config and settings. Built from its own config alone, such a trainer lowers to the
+    same programs (the divergence test below shows the values are used: a huge learning rate
+    blows up)."""
     base = make_trainer(tiny_config())
-    other = make_trainer(tiny_config(**{"sac.actor_lr": 3e-4, "sac.critic_lr": 1e30, "sac.alpha_lr": 0.1,
-                                        "sac.learning_starts": 100, "sac.actor_average": 0.9,
-                                        "run.init_from": "policies/tracking.networks.msgpack"}))
+    changed = tiny_config(**{"sac.actor_lr": 3e-4, "sac.critic_lr": 1e30, "sac.alpha_lr": 0.1,
+                             "sac.learning_starts": 100, "sac.actor_average": 0.9,
+                             "run.init_from": "policies/tracking.networks.msgpack", "run.seed": 5,
+                             "run.total_steps": 400, "run.checkpoint_every": 3, "eval.every": 1, "eval.confirm": 3,
+                             "eval.stop_on_pass": True, "eval.pass_rmse": 0.2, "refine.iterations": 7})
+    other = make_trainer(changed)
+    assert other.config == changed and other.settings == SACSettings.of(changed)
     assert all(a != b for a, b in zip(base.settings, other.settings, strict=True))
+    assert (other.jit_chunk, other.init, other.evaluate) == (base.jit_chunk, base.init, base.evaluate)
+    own = _built_trainer.__wrapped__(changed, tuple(jax.devices()))  # not from program_config(changed)
     state = jax.eval_shape(base.init, base.initial_key())
-    programs = [t.jit_chunk.lower(state, t.settings.on_mesh(t.mesh)).as_text() for t in (base, other)]
+    key = jax.ShapeDtypeStruct((2,), np.uint32)
+    assert own.init.lower(key).as_text() == base.init.lower(key).as_text()
+    programs = [t.jit_chunk.lower(state, other.settings.on_mesh(t.mesh)).as_text() for t in (base, own)]
     assert programs[0] == programs[1]
+    # A constant of the programs is a new trainer; so is the run's length when the learning rates
+    # decay over it.
+    assert make_trainer(tiny_config(**{"sac.gamma": 0.9})).jit_chunk is not base.jit_chunk
+    decaying = tiny_config(**{"sac.lr_end_fraction": 0.5})
+    assert program_config(decaying.with_overrides({"run.total_steps": 400})) != program_config(decaying)
+    assert program_config(decaying.with_overrides({"eval.every": 1})) == program_config(decaying)
 
 
 def test_the_refinements_evaluations_run_the_evaluator_that_sacs_compiled(tmp_path):

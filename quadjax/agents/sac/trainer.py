@@ -9,8 +9,8 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
   program (`lax.scan`), with the state donated so buffers are updated in place;
   `metrics` is a dict of named scalars, logged as they are. SAC's numeric settings
   (`SACSettings`: learning rates, warm-up, the actor average) are values of that
-  program, not constants, so runs that differ only in them lower to one program (compiled once
-  through JAX's persistent compilation cache);
+  program, not constants, so runs that differ only in them, or in the run's bookkeeping,
+  share one traced and compiled program (`program_config`);
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
   `config.eval.seconds` long, flown by `quadjax.rollout.engine.fly`) with the hover
   check's rmse (`make_evaluator`, which also evaluates actors that another learner
@@ -47,7 +47,7 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from quadjax.agents.config import TrainConfig
+from quadjax.agents.config import EvalConfig, RefineConfig, RunConfig, SACConfig, TrainConfig
 from quadjax.agents.sac import losses as sac
 from quadjax.policy.networks import deterministic_action
 from quadjax.rollout.engine import fly, jax_controller
@@ -251,21 +251,45 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     """Build the env, networks and jitted functions for `config` (validated first).
 
     The jitted functions of the last few configs are kept: another trainer for the same config
-    and devices in this process (a resumed run, a second run in a notebook) runs the programs
-    the first one traced and compiled. Each call returns its own `Trainer` (its `settings` can be
-    replaced without touching another's)."""
+    and devices in this process (a resumed run, a second run in a notebook), or for a config that
+    differs only in fields no program is built from (`program_config`: a longer run, another seed,
+    other learning rates), runs the programs the first one traced and compiled. Each call returns
+    its own `Trainer`, with its own `config` and `settings`."""
     devices = tuple(devices or jax.devices())
     config.validate(num_devices=len(devices))
     if config.splits_members and jax.process_count() > 1:  # a member's parameters must be on the writing process
         raise ValueError("run.population_split = 'members' trains in one process; with several processes "
                          "train one seed (--run.num-seeds 1 --run.cpu-devices 1: the default preset trains two) or "
                          "split the population's envs (--run.population-split envs)")
-    return dataclasses.replace(_built_trainer(config, devices))
+    built = _built_trainer(program_config(config), devices)
+    return dataclasses.replace(built, config=config, settings=SACSettings.of(config))
+
+
+def program_config(config: TrainConfig) -> TrainConfig:
+    """`config` with every field that no program of the trainer is built from set to its default:
+    the run's bookkeeping (seed, length, checkpoints, logging, a warm start), when and how often it
+    evaluates and what it does after SAC (the refinement), and the `SACSettings` the chunk takes as
+    values. Trainers of configs with the same program config share their traced and compiled
+    functions (`make_trainer`). The run's length and the warm-up stay when the learning rates decay
+    over the run (their schedule's length is a constant of the chunk)."""
+    run, sac_defaults = RunConfig(), SACConfig()
+    decays = config.sac.lr_end_fraction != 1.0
+    run = dataclasses.replace(run, chunk_steps=config.run.chunk_steps, num_seeds=config.run.num_seeds,
+                              population_split=config.run.population_split,
+                              total_steps=config.run.total_steps if decays else run.total_steps)
+    sac = dataclasses.replace(config.sac, actor_lr=sac_defaults.actor_lr, critic_lr=sac_defaults.critic_lr,
+                              alpha_lr=sac_defaults.alpha_lr,
+                              learning_starts=config.sac.learning_starts if decays else sac_defaults.learning_starts,
+                              actor_average=0.5 if config.sac.actor_average > 0 else 0.0)  # whether one is kept
+    evaluation = dataclasses.replace(EvalConfig(), envs=config.eval.envs, seconds=config.eval.seconds,
+                                     trajectory=config.eval.trajectory)
+    return dataclasses.replace(config, run=run, sac=sac, eval=evaluation, refine=RefineConfig())
 
 
 @functools.lru_cache(maxsize=4)
 def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
-    """`make_trainer`'s work, once per (config, devices)."""
+    """`make_trainer`'s work, once per (program config, devices): it reads only the fields
+    `program_config` keeps."""
     # The devices share out the envs (AXIS), or a population's whole members (MEMBERS): then each
     # member is one learner on one device.
     by_member = config.splits_members
