@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import re
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 COMPILED = re.compile(r"Finished XLA compilation of (\S+) in ([0-9.e-]+) sec")
@@ -21,14 +22,17 @@ TRACED = re.compile(r"Finished (?:tracing \+ transforming \S+ for pjit|jaxpr to 
                     r"([0-9.e-]+) sec")
 
 
+def processes(log_dir: Path) -> Iterator[list[tuple[str, str]]]:
+    """Each process's log as (test, JAX's message) lines, in the order it wrote them."""
+    for path in sorted(log_dir.glob("*.log")):
+        lines = (line.split("\t", 3) for line in path.read_text(errors="replace").splitlines())
+        yield [(parts[2].split(" ")[0], parts[3]) for parts in lines if len(parts) == 4]
+
+
 def read(log_dir: Path) -> tuple[list[tuple[str, str, float]], dict[str, float], int]:
     compiles, traced, hits = [], collections.Counter(), 0
-    for path in sorted(log_dir.glob("*.log")):
-        for line in path.read_text(errors="replace").splitlines():
-            parts = line.split("\t", 3)
-            if len(parts) < 4:
-                continue
-            test, message = parts[2].split(" ")[0], parts[3]
+    for process in processes(log_dir):
+        for test, message in process:
             if m := COMPILED.match(message):
                 compiles.append((test, m.group(1), float(m.group(2))))
             elif m := TRACED.match(message):
@@ -46,13 +50,9 @@ def repeats(log_dir: Path) -> tuple[list[tuple[str, str, float, str]], int]:
     process 0), or "written" when the first one was written (a race: both compiled at once)."""
     first_reason: dict[str, str] = {}
     again = []
-    for path in sorted(log_dir.glob("*.log")):
+    for process in processes(log_dir):
         missed = compiled = None  # the key of the miss awaiting its compile; of the last compile
-        for line in path.read_text(errors="replace").splitlines():
-            parts = line.split("\t", 3)
-            if len(parts) < 4:
-                continue
-            test, message = parts[2].split(" ")[0], parts[3]
+        for test, message in process:
             if m := MISSED.match(message):
                 missed = m.group(2)
             elif (m := COMPILED.match(message)) and missed is not None:
