@@ -399,6 +399,8 @@ def test_runs_that_differ_only_in_sac_settings_and_bookkeeping_share_one_trainer
     assert own.init.lower(key).as_text() == base.init.lower(key).as_text()
     programs = [t.jit_chunk.lower(state, other.settings.on_mesh(t.mesh)).as_text() for t in (base, own)]
     assert programs[0] == programs[1]
+    params = base.policy_params(state)
+    assert own.evaluate.lower(params, key).as_text() == base.evaluate.lower(params, key).as_text()
     # A constant of the programs is a new trainer; so is the run's length when the learning rates
     # decay over it.
     assert make_trainer(tiny_config(**{"sac.gamma": 0.9})).jit_chunk is not base.jit_chunk
