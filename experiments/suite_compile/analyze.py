@@ -47,7 +47,7 @@ def repeats(log_dir: Path) -> tuple[list[tuple[str, str, float, str]], int]:
     missed before, in any process; and how many distinct keys were compiled. A miss is paired with
     the next compile its process finishes; why: the first compile's reason for not writing its entry
     ("took <": under the minimum compile time, "uses host": a host callback, "process": not
-    process 0), or "written" when the first one was written (a race: both compiled at once)."""
+    process 0), or "no reason logged" (its entry may have been written after the other compile began)."""
     first_reason: dict[str, str] = {}
     again = []
     for process in processes(log_dir):
@@ -60,7 +60,7 @@ def repeats(log_dir: Path) -> tuple[list[tuple[str, str, float, str]], int]:
                     again.append((test, m.group(1), float(m.group(2)), first_reason[missed]))
                     compiled = None
                 else:
-                    first_reason[missed] = "written"
+                    first_reason[missed] = "no reason logged"
                     compiled = missed
                 missed = None
             elif (m := UNWRITTEN.match(message)) and compiled is not None:
