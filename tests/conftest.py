@@ -27,10 +27,22 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="quadjax-jax-cache-")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
+import gc  # noqa: E402
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 from helpers import GOLDEN_CASES, load_golden  # noqa: E402
+
+# Python's cyclic garbage collector, tuned for this suite's long-lived processes (the xdist
+# workers): at the default thresholds (700, 10, 10) a full collection rescans the whole heap,
+# JAX's caches of traced programs included, each time it has grown by a quarter, and tracing
+# allocates fast. What was imported so far lives as long as the process (frozen: never rescanned),
+# and collections run less often. Measured with experiments/gc_time (tests/test_train.py alone,
+# `-n 0`): 6.9 s of the process's 127.5 s CPU in the collector at the defaults, 2.5 s of 121.7 s
+# with these; peak memory 1.7 GB and 2.1 GB.
+gc.freeze()
+gc.set_threshold(10_000, 20, 100)
 
 
 @pytest.fixture(scope="session")

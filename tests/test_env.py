@@ -191,11 +191,17 @@ def test_pwm_clip_gradient_leaks_only_the_derivative():
         env = QuadrotorEnv(config)
         return lambda a: env.step(state, a).pipeline_state.pwm
 
-    np.testing.assert_allclose(next_pwm(plain)(action), [0.0, 0.0, 1.0, 0.53], atol=1e-7)
-    np.testing.assert_array_equal(next_pwm(plain)(action), next_pwm(leaky)(action))
-    np.testing.assert_allclose(np.diag(jax.jacobian(next_pwm(plain))(action)), [0.0, 0.0, 0.0, 0.15], atol=1e-7)
-    np.testing.assert_allclose(np.diag(jax.jacobian(next_pwm(leaky))(action)), [0.0, 0.015, 0.015, 0.15],
-                               atol=1e-7)
+    steps = (next_pwm(plain), next_pwm(leaky))
+
+    @jax.jit  # one program for both configs (run eagerly, each of the step's ops compiles alone)
+    def pwms_and_jacobians(a):
+        return [(f(a), jax.jacobian(f)(a)) for f in steps]
+
+    (pwm, jacobian), (leaky_pwm, leaky_jacobian) = pwms_and_jacobians(action)
+    np.testing.assert_allclose(pwm, [0.0, 0.0, 1.0, 0.53], atol=1e-7)
+    np.testing.assert_array_equal(pwm, leaky_pwm)
+    np.testing.assert_allclose(np.diag(jacobian), [0.0, 0.0, 0.0, 0.15], atol=1e-7)
+    np.testing.assert_allclose(np.diag(leaky_jacobian), [0.0, 0.015, 0.015, 0.15], atol=1e-7)
 
 
 def test_failed_rotor_action_is_ignored(flight):

@@ -376,7 +376,7 @@ def test_distillation_regresses_the_student_onto_the_symmetric_teacher():
     teacher = policy_action_fn(teacher_policy)
     mean, std = jnp.asarray(teacher_policy.obs_mean), jnp.asarray(teacher_policy.obs_std)
     # The JAX teacher is the exported policy as the NumPy inference module runs it.
-    obs = np.asarray(jax.vmap(QuadrotorEnv(task.task).reset)(jax.random.split(jax.random.PRNGKey(3), 8)).obs)
+    obs = np.asarray(jax.jit(jax.vmap(QuadrotorEnv(task.task).reset))(jax.random.split(jax.random.PRNGKey(3), 8)).obs)
     np.testing.assert_allclose(np.asarray(jax.jit(teacher)(obs)), teacher_policy(obs), atol=1e-5)
     # The teacher drives throughout (beta stays near 1): the student must fit its actions there.
     config = DistillConfig(iterations=300, num_envs=16, buffer_size=9600, batch_size=64, chunk=50,
