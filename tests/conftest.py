@@ -38,9 +38,9 @@ from helpers import GOLDEN_CASES, load_golden  # noqa: E402
 # workers): at the default thresholds (700, 10, 10) a full collection rescans the whole heap,
 # JAX's caches of traced programs included, each time it has grown by a quarter, and tracing
 # allocates fast. What was imported so far lives as long as the process (frozen: never rescanned),
-# and collections run less often. Measured with experiments/gc_time (tests/test_train.py alone,
-# `-n 0`): 6.9 s of the process's 127.5 s CPU in the collector at the defaults, 2.5 s of 121.7 s
-# with these; peak memory 1.7 GB and 2.1 GB.
+# and collections run less often. Measured with experiments/gc_time over the whole suite (two
+# workers, 2-core AVX2 EPYC): 34.9 s of the workers' 725 s CPU in the collector at the defaults,
+# 9.5 s of 692 s with these; peak memory 2.8 and 3.1 GB, then 3.0 and 3.1 GB.
 gc.freeze()
 gc.set_threshold(10_000, 20, 100)
 

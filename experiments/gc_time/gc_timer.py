@@ -4,7 +4,7 @@
     QUADJAX_GC_THRESHOLDS=700,10,10 PYTHONPATH=... python -m pytest -p gc_timer ...   # Python's defaults
 
 Each process appends one line to /tmp/gc_timer.txt at exit: seconds in the collector, the process's
-CPU seconds, and the collections and their seconds by generation.
+CPU seconds, the collections and their seconds by generation, and its peak memory.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import atexit
 import gc
 import os
+import resource
 import time
 
 _clock = {"start": 0.0}
@@ -41,7 +42,8 @@ def _report() -> None:
     with open("/tmp/gc_timer.txt", "a") as f:
         f.write(f"pid {os.getpid()} thresholds {gc.get_threshold()}: {sum(_seconds):.1f} s collecting of "
                 f"{time.process_time() - _cpu_at_start:.1f} s CPU; collections {_counts}, "
-                f"seconds {[round(s, 1) for s in _seconds]}\n")
+                f"seconds {[round(s, 1) for s in _seconds]}; peak RSS "
+                f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GB\n")
 
 
 gc.callbacks.append(_timer)

@@ -1,0 +1,50 @@
+"""Compile seconds of the tests' tiny trainer under XLA flag sets, each added to the tests'
+`--xla_backend_optimization_level=0`, each in a fresh process without a compilation cache, with a
+hash of what the programs computed (`init`, two chunks, one evaluation): an equal hash, the same bits.
+
+    python experiments/xla_options/compile_flags.py "" "--xla_cpu_emitter_verification_level=0"
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+TESTS = Path(__file__).resolve().parents[2] / "tests"
+WORKER = r'''
+import hashlib, json, sys, time
+sys.path.insert(0, TESTS)
+import jax, numpy as np
+from test_train import tiny_config
+from quadjax.agents.sac.trainer import make_trainer
+tr = make_trainer(tiny_config())
+key, times, digest = tr.initial_key(), {}, hashlib.sha256()
+t = time.perf_counter(); init = tr.init.lower(key).compile(); times["init"] = time.perf_counter() - t
+state, settings = init(key), tr.settings.on_mesh(tr.mesh)
+t = time.perf_counter(); chunk = tr.jit_chunk.lower(state, settings).compile(); times["chunk"] = time.perf_counter() - t
+for _ in range(2):
+    state, metrics = chunk(state, settings)
+    for leaf in jax.tree_util.tree_leaves(jax.device_get((state, metrics))):
+        digest.update(np.asarray(leaf).tobytes())
+t = time.perf_counter()
+figures = jax.block_until_ready(tr.evaluate(tr.policy_params(state), jax.random.PRNGKey(3)))
+times["evaluate (compile and run)"] = time.perf_counter() - t
+for leaf in jax.tree_util.tree_leaves(jax.device_get(figures)):
+    digest.update(np.asarray(leaf).tobytes())
+print("RESULT " + json.dumps({**{k: round(v, 2) for k, v in times.items()}, "hash": digest.hexdigest()[:12]}))
+'''
+
+
+def main() -> None:
+    for flags in sys.argv[1:] or [""]:
+        env = {**os.environ, "JAX_PLATFORMS": "cpu",
+               "XLA_FLAGS": f"--xla_backend_optimization_level=0 {flags}".strip()}
+        env.pop("JAX_COMPILATION_CACHE_DIR", None)  # cold compiles
+        code = f"TESTS = {str(TESTS)!r}\n" + WORKER
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        result = [line for line in out.stdout.splitlines() if line.startswith("RESULT ")]
+        print(repr(flags), result[0][7:] if result else out.stderr[-1500:], flush=True)
+
+
+if __name__ == "__main__":
+    main()
