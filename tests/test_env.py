@@ -193,7 +193,7 @@ def test_pwm_clip_gradient_leaks_only_the_derivative():
 
     steps = (next_pwm(plain), next_pwm(leaky))
 
-    @jax.jit  # one program for both configs (run eagerly, each of the step's ops compiles alone)
+    @jax.jit  # one program for both configs (run eagerly, each of the step's ops compiled on its own)
     def pwms_and_jacobians(a):
         return [(f(a), jax.jacobian(f)(a)) for f in steps]
 
