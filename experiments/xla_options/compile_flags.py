@@ -5,10 +5,10 @@ hash of what the programs computed (`init`, two chunks, one evaluation): an equa
     python experiments/xla_options/compile_flags.py "" "--xla_cpu_emitter_verification_level=0"
 """
 
-import os
-import subprocess
 import sys
 from pathlib import Path
+
+from trainer_rate import run_each  # this folder, first on sys.path when run as a script
 
 TESTS = Path(__file__).resolve().parents[2] / "tests"
 WORKER = r'''
@@ -36,14 +36,7 @@ print("RESULT " + json.dumps({**{k: round(v, 2) for k, v in times.items()}, "has
 
 
 def main() -> None:
-    for flags in sys.argv[1:] or [""]:
-        env = {**os.environ, "JAX_PLATFORMS": "cpu",
-               "XLA_FLAGS": f"--xla_backend_optimization_level=0 {flags}".strip()}
-        env.pop("JAX_COMPILATION_CACHE_DIR", None)  # cold compiles
-        code = f"TESTS = {str(TESTS)!r}\n" + WORKER
-        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-        result = [line for line in out.stdout.splitlines() if line.startswith("RESULT ")]
-        print(repr(flags), result[0][7:] if result else out.stderr[-1500:], flush=True)
+    run_each(f"TESTS = {str(TESTS)!r}\n" + WORKER, sys.argv[1:], base_flags="--xla_backend_optimization_level=0")
 
 
 if __name__ == "__main__":

@@ -29,13 +29,19 @@ print("RESULT " + json.dumps(dict(init=init, first=first, rates=rates, q_loss=fl
 '''
 
 
-def main() -> None:
-    for flags in sys.argv[1:] or [""]:
-        env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+def run_each(worker: str, flag_sets: list[str], base_flags: str = "") -> None:
+    """Run `worker` (Python code that prints a `RESULT ...` line) once per flag set, each in a fresh
+    process with XLA_FLAGS = base_flags + the set and no compilation cache; print each result."""
+    for flags in flag_sets or [""]:
+        env = {**os.environ, "XLA_FLAGS": f"{base_flags} {flags}".strip(), "JAX_PLATFORMS": "cpu"}
         env.pop("JAX_COMPILATION_CACHE_DIR", None)  # cold compiles
-        out = subprocess.run([sys.executable, "-c", WORKER], env=env, capture_output=True, text=True)
+        out = subprocess.run([sys.executable, "-c", worker], env=env, capture_output=True, text=True)
         result = [line for line in out.stdout.splitlines() if line.startswith("RESULT ")]
         print(repr(flags), result[0][7:] if result else out.stderr[-1500:], flush=True)
+
+
+def main() -> None:
+    run_each(WORKER, sys.argv[1:])
 
 
 if __name__ == "__main__":
