@@ -314,13 +314,15 @@ def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothin
     """A fresh state and the same state saved and restored must have the same avals (shape, dtype,
     weak type) and shardings: the chunk program is keyed on them, and a mismatch (the vehicle
     parameters, Python floats, used to come out of `init` weakly typed) made a resumed run
-    compile a second chunk."""
+    compile a second chunk. A resume restores through `init`'s shapes (`jax.eval_shape`, as
+    `train` does: nothing compiled or run), and so does a restore into a state."""
     trainer = make_trainer(tiny_config())
     state = trainer.init(trainer.initial_key())
     save_checkpoint(tmp_path / "checkpoint.msgpack", state, 1)
-    restored = to_devices(load_checkpoint(tmp_path / "checkpoint.msgpack", state)[0], state)
     kinds = lambda tree: [(jax.typeof(x), x.sharding) for x in jax.tree.leaves(tree)]  # noqa: E731
-    assert kinds(restored) == kinds(state)
+    for like in (jax.eval_shape(trainer.init, trainer.initial_key()), state):
+        restored = to_devices(load_checkpoint(tmp_path / "checkpoint.msgpack", like)[0], like)
+        assert kinds(restored) == kinds(state)
     assert not any(jax.typeof(x).weak_type for x in jax.tree.leaves(state))
 
 

@@ -38,7 +38,8 @@ def save_checkpoint(path: str | Path, state: Any, next_chunk: int) -> Path:
 
 
 def load_checkpoint(path: str | Path, template: Any) -> tuple[Any, int]:
-    """Restore a state shaped like `template`; returns (state, next_chunk)."""
+    """Restore a state shaped like `template` (a state, or its `jax.eval_shape`); returns
+    (state, next_chunk)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")

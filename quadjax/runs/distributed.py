@@ -93,7 +93,8 @@ def host_copy(tree: Any) -> Any:
 
 def to_devices(host: Any, like: Any) -> Any:
     """`host` (NumPy arrays holding whole values, the same in every process) placed with the
-    shardings of `like`'s arrays; each process keeps its own shards."""
+    shardings of `like`'s arrays (or `jax.ShapeDtypeStruct`s, as `jax.eval_shape` gives them);
+    each process keeps its own shards."""
     if process_count() == 1:
         return jax.device_put(host, jax.tree.map(lambda x: x.sharding, like))
     return jax.tree.map(lambda h, x: jax.make_array_from_callback(np.shape(h), x.sharding,

@@ -270,24 +270,28 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     ckpt_path, csv_path = run_dir / "checkpoint.msgpack", run_dir / "metrics.csv"
     best_path = run_dir / "best_policy.npz"
 
-    state = trainer.init(trainer.initial_key())
     start_chunk = 0
     if resume and ckpt_path.exists():
-        restored, start_chunk = load_checkpoint(ckpt_path, state)
-        state = distributed.to_devices(restored, state)
+        # The checkpoint holds the whole state; its shapes and shardings come from tracing `init`,
+        # which is neither compiled nor run (no throwaway replay buffer beside the restored one).
+        like = jax.eval_shape(trainer.init, trainer.initial_key())
+        restored, start_chunk = load_checkpoint(ckpt_path, like)
+        state = distributed.to_devices(restored, like)
         for log in (csv_path, run_dir / "population.csv"):  # drop rows the checkpoint does not cover
             if log.exists() and main:
                 fields, kept = _read_log(log, start_chunk)
                 _write_rows(log, kept, fields)
-    elif resume:
-        if main:
-            _write_rows(csv_path, [])
     else:
-        if config.run.init_from:
-            state = warm_start(state, config.run.init_from)  # fails before the run directory exists
-        if main:
-            run_dir.mkdir(parents=True, exist_ok=False)
-            config.save(run_dir / "config.json")
+        state = trainer.init(trainer.initial_key())
+        if resume:  # a run killed before its first checkpoint starts over
+            if main:
+                _write_rows(csv_path, [])
+        else:
+            if config.run.init_from:
+                state = warm_start(state, config.run.init_from)  # fails before the run directory exists
+            if main:
+                run_dir.mkdir(parents=True, exist_ok=False)
+                config.save(run_dir / "config.json")
 
     tb = None
     if config.run.tensorboard and main:
