@@ -13,8 +13,9 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from test_train import DETERMINISTIC_COLUMNS, TINY, TINY_ARGS, rows
+from test_train import DETERMINISTIC_COLUMNS, TINY, TINY_ARGS, rows, tiny_config
 
+from quadjax.agents.sac.trainer import make_trainer
 from quadjax.policy.runtime import Policy
 from quadjax.runs.distributed import use_cpu_devices
 
@@ -23,8 +24,8 @@ from quadjax.runs.distributed import use_cpu_devices
 def one_process(tmp_path_factory) -> tuple[Path, str]:
     """(run directory, stdout) of one process with two CPU devices: the training command with
     `--run.cpu-devices 2` (the two-process run's reference), then, in the same process, a
-    look inside the sharded trainer state, a population split by members against its seeds
-    trained alone, and that population trained by `train()`. One process for all:
+    look inside the sharded trainer state, a population split by members (its learners saved
+    to members.npz), and that population trained by `train()`. One process for all:
     each costs an import and a trainer's compile."""
     root = tmp_path_factory.mktemp("one_process")
     run = root / "one"
@@ -49,8 +50,8 @@ shards = [np.asarray(s.data) for s in state.replicated.actor["params"]["mean"]["
 assert len(shards) == 2 and np.array_equal(shards[0], shards[1])   # replicas stay identical
 print("ok", int(state.replicated.updates))
 
-# A population of two split by members: one learner per device, each training as its seed alone
-# on one device (to float32 rounding: vmap may group a reduction otherwise), and not as the other.
+# A population of two split by members: one learner per device (each member's learner is saved for
+# the test to compare with its seed trained alone).
 # Its config is the one train() runs below (40 steps, an evaluation every chunk): one trace for both.
 pop_cfg = cfg.with_overrides({{"run.num_seeds": 2, "run.population_split": "members", "run.total_steps": 40,
                               "eval.every": 1}})
@@ -63,20 +64,11 @@ assert {{s.device for s in kernel.addressable_shards}} == set(jax.devices())
 assert kernel.addressable_shards[0].data.shape[0] == 1
 figures = pop.evaluate_members(pop.policy_params(pstate), jax.random.PRNGKey(3))
 assert figures["eval_crashes"].shape == (2,) and len(figures["eval_crashes"].sharding.device_set) == 2
-alone = []
-single = make_trainer(cfg, devices=jax.devices()[:1])  # seed s alone: init from PRNGKey(s), as run.seed = s does
-for seed in (0, 1):
-    s1 = single.init(jax.random.PRNGKey(seed))
-    for _ in range(2):
-        s1, m1 = single.chunk(s1)
-    alone.append(jax.tree_util.tree_leaves(jax.device_get(s1.replicated)))
-    np.testing.assert_allclose(float(pm["q_loss"][seed]), float(m1["q_loss"]), rtol=1e-5)
-for member in (0, 1):
-    got = jax.tree_util.tree_leaves(jax.device_get(pop.member(pstate.replicated, member)))
-    for a, b in zip(got, alone[member], strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    other = alone[1 - member]
-    assert max(np.max(np.abs(a - b)) for a, b in zip(got[:4], other[:4])) > 1e-2   # the other seed's learner differs
+# Each member's learner, for the test to compare with its seed trained alone (in the test's own process:
+# one device, the trainer tests' tiny programs).
+members = {{f"{{m}}_{{i}}": leaf for m in (0, 1)
+           for i, leaf in enumerate(jax.tree_util.tree_leaves(jax.device_get(pop.member(pstate.replicated, m))))}}
+np.savez("members.npz", q_loss=np.asarray(pm["q_loss"]), **members)
 print("members ok")
 
 # That population through the training loop, as the default preset runs it (its evaluations, best
@@ -119,7 +111,26 @@ def test_two_cpu_devices_shard_envs_and_batch(one_process):
 
 
 def test_a_population_split_by_members_trains_each_seed_on_its_own_device(one_process):
+    """A population of two split by members (one learner per device) trains each seed as that seed
+    trained alone on one device does (to float32 rounding: vmap may group a reduction otherwise),
+    and not as the other seed does."""
     assert "members ok" in one_process[1]
+    saved = np.load(one_process[0].parent / "members.npz")
+    single = make_trainer(tiny_config())  # seed s alone: init from PRNGKey(s), as run.seed = s does
+    alone = []
+    for seed in (0, 1):
+        state = single.init(jax.random.PRNGKey(seed))
+        for _ in range(2):
+            state, metrics = single.chunk(state)
+        alone.append(jax.tree_util.tree_leaves(jax.device_get(state.replicated)))
+        np.testing.assert_allclose(float(saved["q_loss"][seed]), float(metrics["q_loss"]), rtol=1e-5)
+    for member in (0, 1):
+        got = [saved[f"{member}_{i}"] for i in range(len(alone[member]))]
+        assert f"{member}_{len(got)}" not in saved  # as many leaves as the learner alone has
+        for a, b in zip(got, alone[member], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        other = alone[1 - member]
+        assert max(np.max(np.abs(a - b)) for a, b in zip(got[:4], other[:4])) > 1e-2  # the other seed's learner differs
 
 
 def test_a_population_split_by_members_trains_through_the_training_loop(one_process):
