@@ -2,6 +2,7 @@
 devices and processes: test_distributed.py)."""
 
 import csv
+import dataclasses
 import importlib.util
 import json
 import os
@@ -21,6 +22,7 @@ from quadjax.agents.config import TrainConfig, list_presets, load_preset
 from quadjax.agents.sac.trainer import SACSettings, _built_trainer, make_trainer, program_config
 from quadjax.cli.train import main
 from quadjax.policy.runtime import Policy
+from quadjax.runs import training
 from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint
 from quadjax.runs.distributed import to_devices
@@ -272,9 +274,10 @@ def test_help_shows_the_default_presets_values(capsys):
     assert out.returncode == 0 and out.stdout.startswith("usage: python -m quadjax.train"), out.stdout[:200]
 
 
-def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
+def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path, monkeypatch):
     """Kill a CLI run with SIGKILL after its second chunk, resume it, and get
-    exactly the run that was never interrupted (same seed, same config)."""
+    exactly the run that was never interrupted (same seed, same config). The resume only
+    traces `init` (its shapes, through `jax.eval_shape`): it never runs it."""
     whole = train(tiny_config(), run_dir=tmp_path / "whole", progress=False)
 
     killed = tmp_path / "killed"
@@ -296,7 +299,17 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path):
     done_before = len(rows(killed))
     assert 2 <= done_before < 4
 
+    def guarded_trainer(config, *args, **kwargs):
+        trainer = make_trainer(config, *args, **kwargs)
+
+        def init(key):
+            assert isinstance(key, jax.core.Tracer), "the resume ran init for a state it throws away"
+            return trainer.init(key)
+        return dataclasses.replace(trainer, init=init)
+
+    monkeypatch.setattr(training, "make_trainer", guarded_trainer)
     train(run_dir=killed, resume=True, progress=False)
+    monkeypatch.undo()
     got, want = rows(killed), rows(whole)
     assert [r["chunk"] for r in got] == ["0", "1", "2", "3"]  # nothing lost, nothing duplicated
     for g, w in zip(got, want, strict=True):
