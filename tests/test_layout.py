@@ -1,6 +1,6 @@
 """The package's architecture, read from the source (nothing is imported): each layer
 imports only from the layers before it, no import cycle, and no quadjax import hidden
-inside a function to dodge one."""
+inside a function to dodge one. And CI runs the README's test command as written there."""
 
 from __future__ import annotations
 
@@ -111,3 +111,14 @@ def test_the_checker_sees_a_backward_import(tmp_path):
     tree = ast.parse("from quadjax.agents.sac import trainer\n")
     [(target, _)] = [(m, n) for m, n in _imports(tree, "quadjax.sim.params", False) if m.endswith("trainer")]
     assert LAYERS.index(_layer(target)) > LAYERS.index(_layer("quadjax.sim.params"))
+
+
+def test_ci_runs_the_readmes_test_command_as_written():
+    """`.ci/run` is what a newcomer types: the quick start's test command, character for character."""
+    root = PACKAGE.parent
+    quick_start = (root / "README.md").read_text().split("## Quick start", 1)[1].split("```bash", 1)[1].split("```")[0]
+    commands = [line for line in quick_start.splitlines() if line and not line.startswith("#")]
+    assert len(commands) == 2 and commands[1].endswith("python -m pytest -q"), commands
+    ci = [line for line in (root / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
+    assert ci[-1] == commands[1]
+    assert all(line.startswith(("set ", "cd ")) for line in ci[:-1]), ci  # nothing installed beside it
