@@ -202,11 +202,12 @@ def test_param_corners_are_the_64_distinct_corners():
 
 def test_reset_to_keeps_the_other_draws_of_reset():
     env = QuadrotorEnv(EnvConfig(failed_rotors=(1, 2, 3, 4), trajectories=("hover", "random"), wind_range=(0, 3)))
-    key = jax.random.PRNGKey(7)
-    base, same = jax.jit(env.reset)(key), jax.jit(env.reset_to)(key)
+    # The three resets in one program (three programs would compile three resets).
+    draws = jax.jit(lambda k: (env.reset(k), env.reset_to(k),
+                               env.reset_to(k, failed_rotor=3, wind_level=1.5, trajectory_kind=0)))
+    base, same, fixed = draws(jax.random.PRNGKey(7))
     for a, b in zip(jax.tree.leaves(base), jax.tree.leaves(same), strict=True):
         np.testing.assert_array_equal(a, b)
-    fixed = jax.jit(lambda k: env.reset_to(k, failed_rotor=3, wind_level=1.5, trajectory_kind=0))(key)
     assert int(fixed.info["failed_rotor"]) == 3 and float(fixed.info["wind_level"]) == 1.5
     assert fixed.pipeline_state.pwm[2] == 0 and fixed.pipeline_state.quad.rotor_speed[2] == 0
     np.testing.assert_array_equal(fixed.pipeline_state.quad.quaternion, base.pipeline_state.quad.quaternion)
@@ -216,8 +217,9 @@ def test_reset_to_keeps_the_other_draws_of_reset():
 def test_upset_start_draws_large_states_with_consistent_motors():
     params = make_params("paper")
     env = QuadrotorEnv(EnvConfig(failed_rotors=(2,)), params)
-    upset = jax.jit(jax.vmap(lambda k: env.reset_to(k, start=UPSET_START)))
-    states = upset(jax.random.split(jax.random.PRNGKey(1), 500))
+    # The upset starts and the nominal ones of the same keys, in one program.
+    draws = jax.jit(jax.vmap(lambda k: (env.reset_to(k, start=UPSET_START), env.reset(k))))
+    states, nominal = draws(jax.random.split(jax.random.PRNGKey(1), 500))
     quad, pwm = states.pipeline_state.quad, np.asarray(states.pipeline_state.pwm)
     tilt = np.degrees(2 * np.arccos(np.clip(np.abs(np.asarray(quad.quaternion)[:, 0]), 0, 1)))
     assert 25.0 < tilt.max() <= 30.0 + 1e-3
@@ -227,8 +229,7 @@ def test_upset_start_draws_large_states_with_consistent_motors():
     assert np.all(pwm[:, 1] == 0) and 0.04 < np.abs(live - float(params.u_hover)).max() <= 0.05 + 1e-6
     np.testing.assert_allclose(np.asarray(quad.rotor_speed), pwm * params.w_max, rtol=1e-5, atol=1e-3)
     # Without noise the start is SPEC's: all live rotors exactly at hover.
-    nominal = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 4)).pipeline_state
-    np.testing.assert_array_equal(np.asarray(nominal.pwm)[:, 0], np.float32(params.u_hover))
+    np.testing.assert_array_equal(np.asarray(nominal.pipeline_state.pwm)[:, 0], np.float32(params.u_hover))
 
 
 def test_robust_preset_draws_what_the_issue_asks():
