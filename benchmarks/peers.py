@@ -419,8 +419,11 @@ def run_trainer(name: str, budget_s: float, check_every_s: float, seeds: int, ch
     return result
 
 
-def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict:
-    """Control steps per second of one vehicle model in each simulator (see the module docstring)."""
+def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True, scan_steps: int = 20_000) -> dict:
+    """Control steps per second of one vehicle model in each simulator (see the module docstring).
+
+    `scan_steps`: control steps of all vehicles together in one call of quadjax's jitted scan
+    (at least 4 per vehicle), long enough that the call's dispatch does not count."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -480,7 +483,7 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True) -> dict
     env = QuadrotorEnv(EnvConfig())
     res["quadjax"] = {}
     for n in sizes:
-        steps = max(4, 20000 // n)
+        steps = max(4, scan_steps // n)
         s0 = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
         a = jnp.zeros((n, 4))
 

@@ -64,7 +64,7 @@ def test_trainer_plumbing(peers, name, tmp_path):
 
 
 def test_throughput_and_report(peers):
-    tp = peers.throughput((1, 4), 0.02, mjx=False)
+    tp = peers.throughput((1, 4), 0.02, mjx=False, scan_steps=40)  # plumbing: short scans
     tp["substeps"] = 2
     for key in ("numpy", "mujoco", "gym"):
         assert tp[key] > 0 and math.isfinite(tp[key]), key
