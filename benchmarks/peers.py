@@ -658,7 +658,8 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
             return f"| {label} | " + " | ".join(cells) + " |"
         lines.append(row("NumPy float64 reference (tests/reference.py, one env, Python loop)", tp["numpy"])
                      .replace(" | — " * rest + " |", " |" + " — |" * rest))
-        lines.append(row(f"MuJoCo `mj_step` (quadjax/mjcf.py model, {tp.get('substeps', 2)} RK4 substeps, Python loop)",
+        substeps = tp.get("substeps", 2)
+        lines.append(row(f"MuJoCo `mj_step` (quadjax/report/mjcf.py model, {substeps} RK4 substeps, Python loop)",
                          tp["mujoco"]))
         lines.append(row("MJX (`jax.vmap(mjx.step)` in a jitted scan)", batch=tp["mjx"]) if tp["mjx"] else
                      f"| MJX | did not run: {tp.get('mjx_error', '')} |" + " |" * rest)

@@ -1,10 +1,12 @@
 """The package's architecture, read from the source (nothing is imported): each layer
 imports only from the layers before it, no import cycle, and no quadjax import hidden
-inside a function to dodge one. And CI runs the README's test command as written there."""
+inside a function to dodge one. CI runs the README's test command as written there, and the
+docs, docstrings and notebooks name only files and quadjax modules that exist."""
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "quadjax"
@@ -122,3 +124,98 @@ def test_ci_runs_the_readmes_test_command_as_written():
     ci = [line for line in (root / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
     assert ci[-1] == commands[1]
     assert all(line.startswith(("set ", "cd ")) for line in ci[:-1]), ci  # nothing installed beside it
+
+
+# -- References in the docs ---------------------------------------------------------------------
+ROOT = PACKAGE.parent
+DOC_FILES = ["README.md", "pyproject.toml", "docs/*.md", "notebooks/*.ipynb", "policies/*.md", "train/**/*.toml",
+             "quadjax/**/*.py", "benchmarks/*.py", "benchmarks/*.md", "experiments/**/*.py", "experiments/**/README.md",
+             "tests/*.py"]
+"""Where a newcomer reads a path or a module name (this file aside: it holds the checker's examples of
+stale names). CHANGELOG.md and experiments/robust/RESULTS.md are
+records: they name files where they were then (the RESULTS header says so)."""
+SOURCE_DIRS = ("quadjax", "benchmarks", "experiments", "tests", "docs", "train", "notebooks", ".ci")
+"""Paths under these are checked; eval/ and policies/ also hold outputs that commands write."""
+NOT_PATHS = {"quadjax/SingleRotorFailure-v0"}
+"""Names shaped like paths that are not: the Gymnasium id."""
+DATA_PACKAGES = {"quadjax.presets", "quadjax.presets.pipelines", "quadjax.assets"}
+"""Packages pyproject.toml maps from data folders (train/, quadjax/assets/)."""
+PATH = re.compile(r"(?<![\w/.-])((?:" + "|".join(re.escape(d) for d in SOURCE_DIRS) + r")/[\w./-]*[\w/])")
+DOTTED = re.compile(r"(?<![\w.])quadjax(?:\.\w+)+")
+FILE_SUFFIXES = {"json", "jsonl", "csv", "npz", "toml", "md", "py", "msgpack", "png", "gif", "mp4", "xml"}
+
+
+def _stale_paths(text: str) -> set[str]:
+    """Repository paths in `text` that do not exist (placeholders in capitals, like train/NAME.toml, skipped)."""
+    found = {m.group(1).rstrip(".") for m in PATH.finditer(text)}
+    return {p for p in found - NOT_PATHS
+            if not any(part.split(".")[0].isupper() for part in p.split("/")) and not (ROOT / p).exists()}
+
+
+def _module_file(parts: list[str]) -> Path | None:
+    path = ROOT.joinpath(*parts)
+    return next((f for f in (path / "__init__.py", path.with_suffix(".py")) if f.exists()), None)
+
+
+def _defined(path: Path, _seen: dict = {}) -> dict[str, set[str] | None]:  # noqa: B006 (a cache)
+    """A module's top-level names (a class: its methods and fields; else None), star imports followed."""
+    if path not in _seen:
+        names: dict[str, set[str] | None] = {}
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ClassDef):
+                names[node.name] = {n.name for n in node.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+                names[node.name] |= {t.id for n in node.body if isinstance(n, (ast.Assign, ast.AnnAssign))
+                                     for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+                                     if isinstance(t, ast.Name)}
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                names[node.name] = None
+            elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+                for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                    names.update({n.id: None for n in ast.walk(target) if isinstance(n, ast.Name)})
+            elif isinstance(node, ast.ImportFrom) and any(a.name == "*" for a in node.names):
+                names.update(_defined(_module_file(node.module.split("."))))
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                names.update({(a.asname or a.name).split(".")[0]: None for a in node.names})
+        _seen[path] = names
+    return _seen[path]
+
+
+def _resolves(ref: str) -> bool:
+    """Whether `quadjax.a.b.c` names a module, a name defined in one, or a method or field of its class."""
+    parts = ref.split(".")
+    if ref in DATA_PACKAGES or parts[-1] in FILE_SUFFIXES:
+        return True
+    for k in range(len(parts), 0, -1):
+        if (module := _module_file(parts[:k])) is not None:
+            rest = parts[k:]
+            if not rest or rest[0].startswith("__"):
+                return True
+            names = _defined(module)
+            if rest[0] not in names:
+                return False
+            members = names[rest[0]]
+            return len(rest) == 1 or members is None or rest[1] in members
+    return False
+
+
+def test_the_docs_name_files_and_modules_that_exist():
+    """A path or a `quadjax.` name in the docs, docstrings or notebooks that a move left behind."""
+    stale = []
+    for pattern in DOC_FILES:
+        for path in sorted(ROOT.glob(pattern)):
+            if ".venv" in path.parts or "__pycache__" in path.parts or path == Path(__file__).resolve():
+                continue  # this file's own examples of stale names, below
+            text, where = path.read_text(), path.relative_to(ROOT)
+            stale += [f"{where}: {p} (no such file)" for p in sorted(_stale_paths(text))]
+            stale += [f"{where}: {r} (no such module or name)" for r in
+                      sorted({m.group(0).rstrip(".") for m in DOTTED.finditer(text)}) if not _resolves(r)]
+    assert not stale, "stale references:\n" + "\n".join(stale)
+
+
+def test_the_reference_checker_sees_a_moved_file_and_a_moved_name():
+    """Not vacuous: the old flat paths of moved code are caught, their new ones pass."""
+    assert _stale_paths("see `quadjax/baseline.py` and quadjax/report/mjcf.py") == {"quadjax/baseline.py"}
+    assert _stale_paths("train/NAME.toml, quadjax/SingleRotorFailure-v0") == set()
+    assert not _resolves("quadjax.mjcf.model_xml") and _resolves("quadjax.report.mjcf.model_xml")
+    assert not _resolves("quadjax.rollout.engine.no_such_name")
+    assert _resolves("quadjax.inference.Policy") and _resolves("quadjax.task.env.QuadrotorEnv.step")

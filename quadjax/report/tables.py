@@ -214,7 +214,7 @@ def _baseline_section(results: dict) -> str:
     rates = ", ".join(f"{v:.3f}" for v in d["body_rates_rad_s"])
     return f"""## The classical baseline: relaxed hover (Mueller and D'Andrea, 2014)
 
-Source: `quadjax/baseline.py` (its docstring holds the derivation). Design, computed from the
+Source: `quadjax/baseline/controller.py` (its docstring holds the derivation). Design, computed from the
 model when the controller is built (numbers printed by the code, not typed):
 
 - **Equilibrium** (Newton's method with `jax.jacfwd` on the simulator's own
@@ -362,7 +362,7 @@ def readme_section(report_dir: str | Path, readme_dir: str | Path) -> str:
 
 which reruns the whole evaluation (SPEC section 5: five maneuvers, each also with {s['wind_level']:g} m/s wind,
 {s['seeds']} seeds, {s['duration_s']:g} s, rotor {s['failed_rotor']} failed at t = 0; plus a robustness sweep)
-for the shipped policy `{s['policy']}` and the classical relaxed-hover baseline (`quadjax/baseline.py`), then
+for the shipped policy `{s['policy']}` and the classical relaxed-hover baseline (`quadjax/baseline/controller.py`), then
 rewrites this section. rmse over the seeds that did not crash.
 
 {chr(10).join(lines)}
