@@ -1,7 +1,7 @@
 """Time from a cold start to a passing hover policy, per seed, for the training command.
 
     python benchmarks/train_speed.py --seeds 10 12 14 16 18      # the default pipeline (two seeds a run)
-    python benchmarks/train_speed.py --seeds 0 1 --preset quick --no-write
+    python benchmarks/train_speed.py --seeds 0 2 --preset quick --no-write   # quick trains two seeds a run too
     python benchmarks/train_speed.py --seeds 2 -- --sac.n-step 1  # any training flag after --
 
 Each seed is one `python -m quadjax.train` process (imports and compilation on the clock) on

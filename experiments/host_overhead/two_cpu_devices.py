@@ -21,7 +21,7 @@ from quadjax.agents.config import load_preset  # noqa: E402
 from quadjax.agents.sac.trainer import make_trainer  # noqa: E402
 from quadjax.utils import machine_description  # noqa: E402
 
-trainer = make_trainer(load_preset("paper_hover").replace(**{"run.chunk_steps": 100}))
+trainer = make_trainer(load_preset("paper_hover").replace(**{"run.chunk_steps": 100, "run.num_seeds": 1}))
 state = trainer.init(trainer.initial_key())
 state, metrics = trainer.chunk(state)
 jax.block_until_ready(metrics)

@@ -69,7 +69,9 @@ def run_one(variant: str, seed: int, max_steps: int, eval_every: int, root: Path
     run_dir = root / f"{variant}-seed{seed}"
     cmd = [sys.executable, "-m", "quadjax.train", "--no-progress", "--run-dir", str(run_dir), "--eval.stop-on-pass",
            "--refine.iterations", "0", "--run.total-steps", str(max_steps), "--eval.every", str(eval_every),
-           "--run.seed", str(seed), "--run.no-policy-snapshots", *flags(VARIANTS[variant])]
+           "--run.seed", str(seed), "--run.no-policy-snapshots",
+           # one seed on one device, as the recorded rows were run (the preset has since trained two)
+           "--run.num-seeds", "1", "--run.cpu-devices", "1", *flags(VARIANTS[variant])]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     seconds = time.perf_counter() - t0

@@ -131,7 +131,8 @@ class RunConfig:
         need.ints(("num_seeds", "cpu_devices"), 1)
         need(self.population_split in POPULATION_SPLITS, "population_split", f"must be one of {POPULATION_SPLITS}")
         need(self.num_seeds == 1 or self.init_from is None, "init_from",
-             "cannot warm-start a population (run.num_seeds > 1): train one seed from it")
+             "cannot warm-start a population (run.num_seeds > 1): train one seed from it "
+             "(--run.num-seeds 1; the default preset trains two)")
         for f in ("tensorboard", "policy_snapshots"):
             need(isinstance(getattr(self, f), bool), f, "must be true or false")
         return self

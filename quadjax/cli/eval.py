@@ -1,6 +1,6 @@
 """Evaluate a policy and the classical baseline on the SPEC section 5 suite: `python -m quadjax.eval`.
 
-    python -m quadjax.eval --policy policies/paper_hover.npz --out eval/paper_hover --readme README.md
+    python -m quadjax.eval --policy policies/tracking.npz --out eval/tracking --readme README.md   # the README's table
     python -m quadjax.eval --policy runs/paper_hover-seed0-...           # a training run (its checkpoint)
     python -m quadjax.eval --policy policies/paper_hover.npz --seeds 4 --duration 6 --no-sweep
 

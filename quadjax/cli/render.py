@@ -2,7 +2,7 @@
 
     python -m quadjax render --policy policies/tracking.npz --maneuver saddle --start 4 --end 24 \\
         --out docs/saddle.gif                       # the README's GIF
-    python -m quadjax render --policy baseline --maneuver circle_yz --wind 2 --out circle_yz.mp4
+    python -m quadjax render --policy baseline --maneuver circle_yz --wind 2 --out circle_yz.mp4  # MP4: [video]
 
 Flies one SPEC section 5 flight (seed --seed of the evaluation report) with the policy (an
 exported `.npz`, a training run directory or a checkpoint) or with the relaxed-hover

@@ -4,7 +4,8 @@
     python -m quadjax.train --preset quick --run.seed 3 --sac.num-envs 512
     python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
     python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
-    python -m quadjax.train --run-dir runs/two --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0
+    python -m quadjax.train --run-dir runs/two --run.num-seeds 1 --run.cpu-devices 1 \\
+        --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0   # and --process-id 1 beside it
     python -m quadjax.train --preset robust --dry-run        # a pipeline preset: its stages' commands
 
 (also `quadjax train` and `python -m quadjax.cli.train`). The starting config is a preset
