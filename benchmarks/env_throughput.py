@@ -294,11 +294,11 @@ def _fmt_rate(r: float) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="sizes 1, 256, 16,384; 0.25 s timings; no ablation")
-    parser.add_argument("--no_write", action="store_true", help="print only, leave RESULTS.md alone")
+    parser.add_argument("--no-write", "--no_write", action="store_true", help="print only, leave RESULTS.md alone")
     parser.add_argument("--baseline", action="append", default=[], metavar="REF",
                         help="also time the library at this git ref at the largest N (repeatable)")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
-    parser.add_argument("--ablation_only", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--ablation-only", "--ablation_only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         return _worker(json.loads(args.worker))

@@ -1,9 +1,9 @@
 """quadjax against the trainers a user would pick instead, on the same task and the same check.
 
-    python benchmarks/peers.py --budget_minutes 30            # four trainers, 30 min each, + throughput
-    python benchmarks/peers.py --budget_minutes 5 --trainers quadjax,sbx --no_write
-    python benchmarks/peers.py --throughput_only              # environment throughput table only
-    python benchmarks/peers.py --tiny --budget_minutes 0.2    # plumbing only (tiny nets, 2-seed 1 s check)
+    python benchmarks/peers.py --budget-minutes 30            # four trainers, 30 min each, + throughput
+    python benchmarks/peers.py --budget-minutes 5 --trainers quadjax,sbx --no-write
+    python benchmarks/peers.py --throughput-only              # environment throughput table only
+    python benchmarks/peers.py --tiny --budget-minutes 0.2    # plumbing only (tiny nets, 2-seed 1 s check)
 
 The task: the default preset's (`train/paper_hover.toml`) training env, `TrainConfig.task`
 (rotor 1 fails while hovering, 10 s episodes, the preset's crash penalty and perturbations),
@@ -31,7 +31,7 @@ Trainers, each in its own process (peak memory = that process's maximum resident
 
 The clock: from the start of the trainer's process (imports and compilation included) to the
 first check that passes, minus the time spent in checks (ours, and Brax's own per-epoch
-evaluation), as in benchmarks/train_speed.py. A check runs when at least `--check_every_s`
+evaluation), as in benchmarks/train_speed.py. A check runs when at least `--check-every-s`
 seconds of training have passed since the last one (after a chunk for quadjax, an epoch for
 Brax, a step for SB3/SBX). A trainer stops at its first pass or when its training clock
 exceeds the budget. Reported per trainer: time to pass (or 'not within budget' with the best
@@ -42,7 +42,7 @@ reference (benchmarks/env_throughput.py), MuJoCo `mj_step` on `quadjax.report.mj
 (num_substeps RK4 `mj_step`s per control step, the rigid body only: no motor dynamics, drag
 or gyroscopic term), MJX (vmapped `mjx.step`, if it imports), quadjax's jitted vmapped
 `QuadrotorEnv.step`, and the Gymnasium interfaces (what SB3/SBX step).
-Writes the `peers` section of benchmarks/RESULTS.md unless --no_write.
+Writes the `peers` section of benchmarks/RESULTS.md unless --no-write.
 """
 
 from __future__ import annotations
@@ -466,7 +466,7 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True, scan_st
     # MJX in its own process: an XLA abort while compiling it must not take this one down.
     res["mjx"] = {}
     if not mjx:
-        res["mjx_error"] = "skipped (--no_mjx)"
+        res["mjx_error"] = "skipped (--no-mjx)"
     else:
         out = subprocess.run([sys.executable, __file__, "--mjx_worker", json.dumps([list(sizes), seconds])],
                              cwd=ROOT, capture_output=True, text=True, timeout=900)
@@ -684,26 +684,29 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--budget_minutes", type=float, default=30.0, help="training clock per trainer")
+    parser.add_argument("--budget-minutes", "--budget_minutes", type=float, default=30.0,
+                        help="training clock per trainer")
     parser.add_argument("--trainers", default=",".join(TRAINERS), help=f"comma-separated subset of {TRAINERS}")
-    parser.add_argument("--check_every_s", type=float, default=None,
+    parser.add_argument("--check-every-s", "--check_every_s", type=float, default=None,
                         help="training seconds between hover checks (default: budget / 15, at least 30 s; "
                              "--tiny: budget / 2)")
     parser.add_argument("--seeds", type=int, default=100, help="hover check seeds")
-    parser.add_argument("--check_duration_s", type=float, default=40.0, help="hover check duration")
+    parser.add_argument("--check-duration-s", "--check_duration_s", type=float, default=40.0,
+                        help="hover check duration")
     parser.add_argument("--tiny", action="store_true", help="plumbing: tiny nets/batches, 2-seed 1 s checks")
-    parser.add_argument("--throughput_only", action="store_true")
-    parser.add_argument("--no_throughput", action="store_true")
+    parser.add_argument("--throughput-only", "--throughput_only", action="store_true")
+    parser.add_argument("--no-throughput", "--no_throughput", action="store_true")
     parser.add_argument("--sizes", default="1,4096", help="batch sizes of the throughput table")
-    parser.add_argument("--throughput_seconds", type=float, default=1.0)
-    parser.add_argument("--no_mjx", action="store_true", help="leave MJX out of the throughput table")
-    parser.add_argument("--log_dir", default=None, help="per-trainer logs and check records (default: a temp dir)")
-    parser.add_argument("--reuse_logs", action="store_true",
-                        help="report the trainers from the records in --log_dir instead of running them")
-    parser.add_argument("--no_write", action="store_true", help="print only; leave RESULTS.md alone")
+    parser.add_argument("--throughput-seconds", "--throughput_seconds", type=float, default=1.0)
+    parser.add_argument("--no-mjx", "--no_mjx", action="store_true", help="leave MJX out of the throughput table")
+    parser.add_argument("--log-dir", "--log_dir", default=None,
+                        help="per-trainer logs and check records (default: a temp dir)")
+    parser.add_argument("--reuse-logs", "--reuse_logs", action="store_true",
+                        help="report the trainers from the records in --log-dir instead of running them")
+    parser.add_argument("--no-write", "--no_write", action="store_true", help="print only; leave RESULTS.md alone")
     parser.add_argument("--json", default=None, help="also write the raw results to this file")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
-    parser.add_argument("--mjx_worker", help=argparse.SUPPRESS)
+    parser.add_argument("--mjx-worker", "--mjx_worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         return _worker(json.loads(args.worker))
