@@ -1,6 +1,10 @@
-"""The `quadjax` command: every command it lists has a module with `main`, and bad input exits 2."""
+"""The `quadjax` command: every command it lists has a module with `main`, bad input exits 2, and the
+training commands the docs show are accepted as written."""
 
 import importlib
+import re
+import shlex
+from pathlib import Path
 
 import pytest
 
@@ -57,3 +61,55 @@ def test_refine_and_distill_offer_only_the_fields_they_read(command, shown, hidd
     assert stop.value.code == 0
     assert all(flag in out for flag in shown), [flag for flag in shown if flag not in out]
     assert not [flag for flag in hidden if flag in out]
+
+
+# -- The training commands the docs show --------------------------------------------------------
+ROOT = Path(__file__).resolve().parents[1]
+DOCUMENTED = ["README.md", "docs/*.md", "policies/*.md", "quadjax/cli/train.py", "train/pipelines/*.toml"]
+"""Where a user copies a `python -m quadjax.train` command from."""
+PLACEHOLDERS = {"RUN_DIR/config.json": "experiments/tracking/tracking.config.json",
+                "RUN_DIR": "policies/tracking.networks.msgpack", "NAME": "robust"}
+"""A documented placeholder and a file of the repository that stands in for it (a saved config;
+a checkpoint of networks; a pipeline preset)."""
+TRAIN_COMMAND = re.compile(r"python -m quadjax\.train((?:[ \t]+[^\s`|#][^\s`|]*)*)")
+
+
+def _documented_training_commands() -> list[tuple[str, list[str]]]:
+    """(file, arguments) of every `python -m quadjax.train ...` in the docs, continuation lines
+    joined, a trailing comment or the end of its code span ending it."""
+    found = []
+    for pattern in DOCUMENTED:
+        for path in sorted(ROOT.glob(pattern)):
+            text = re.sub(r"\\{1,2}\n\s*", " ", path.read_text())
+            shell = dict(re.findall(r'^([A-Z][A-Z_]*)="([^"]*)"', text, re.MULTILINE))  # ONE="--run.num-seeds 1"
+            for match in TRAIN_COMMAND.finditer(text):
+                args = []
+                for arg in shlex.split(match.group(1)):
+                    if arg.startswith("$") and arg[1:] in shell:
+                        args += shlex.split(shell[arg[1:]])
+                    elif arg != "&":  # started in the background beside the next command
+                        args.append(PLACEHOLDERS.get(arg, arg))
+                found.append((str(path.relative_to(ROOT)), args))
+    return found
+
+
+def test_the_documented_training_commands_parse_and_validate(capsys):
+    """Every training command the docs show, given `--dry-run`, is accepted (flags, values,
+    presets and the rules across fields): what a user copies runs. `--help` and `--resume` of
+    a run directory are left out (nothing to resolve; no run to resume)."""
+    from quadjax.cli.train import main as train_main
+
+    commands = _documented_training_commands()
+    assert len(commands) >= 20, commands  # the README's and docs' commands were found
+    failed = []
+    for where, args in commands:
+        if "--help" in args or "--resume" in args or "..." in args:  # "...": the docs' "and so on"
+            continue
+        try:
+            status = train_main([*args, "--dry-run"])
+        except SystemExit as stop:  # tyro's own errors (an unknown flag, a value it cannot read)
+            status = stop.code
+        err = capsys.readouterr().err
+        if status != 0:
+            failed.append(f"{where}: python -m quadjax.train {shlex.join(args)}\n    {err.strip()[-300:]}")
+    assert not failed, "documented commands that fail:\n" + "\n".join(failed)

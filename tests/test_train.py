@@ -122,10 +122,18 @@ def test_a_population_split_by_members_needs_whole_members_per_device():
         pair.replace(**{"run.population_split": "envs"}).validate(num_devices=2)
 
 
-def test_a_population_split_by_members_trains_in_one_process(monkeypatch):
+def test_a_population_split_by_members_trains_in_one_process(monkeypatch, capsys):
+    pair = tiny_config(**{"run.num_seeds": 2, "run.population_split": "members"})
+    with pytest.raises(ValueError, match="run.population_split = 'members' trains in one process"):
+        pair.validate(num_processes=2)
+    # The command says so before it connects to the other processes (nothing listens at this address).
+    assert main(["--num-processes", "2", "--process-id", "0", "--coordinator", "127.0.0.1:9", "--dry-run"]) == 2
+    assert "trains in one process; with several processes train one seed" in capsys.readouterr().err
+    assert main(["--num-processes", "2", "--process-id", "0", "--coordinator", "127.0.0.1:9", "--run.num-seeds", "1",
+                 "--run.cpu-devices", "1", "--dry-run"]) == 0
     monkeypatch.setattr(jax, "process_count", lambda: 2)
     with pytest.raises(ValueError, match="run.population_split = 'members' trains in one process"):
-        make_trainer(tiny_config(**{"run.num_seeds": 2, "run.population_split": "members"}))
+        make_trainer(pair)
 
 
 def test_task_is_the_env_config_with_the_training_defaults():

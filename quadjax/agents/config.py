@@ -479,9 +479,9 @@ class TrainConfig:
         return dataclasses.replace(self, **whole)
 
     # -- checks ---------------------------------------------------------------------
-    def validate(self, num_devices: int = 1) -> TrainConfig:
+    def validate(self, num_devices: int = 1, num_processes: int = 1) -> TrainConfig:
         """Check every value before anything is compiled (each concern's own fields, then the
-        rules across them); returns self."""
+        rules across them, for `num_devices` devices over `num_processes` processes); returns self."""
         for group, cls in _GROUPS.items():
             if not isinstance(getattr(self, group), cls):
                 raise ValueError(f"TrainConfig.{group} must be a {cls.__name__}, got {getattr(self, group)!r}")
@@ -502,6 +502,10 @@ class TrainConfig:
                              f"(so a crash costs more than staying airborne; ceil(1 / (1 - gamma)) = "
                              f"{math.ceil(1 / (1 - gamma))} as before), got {steps!r}")
         if self.splits_members:
+            if num_processes > 1:  # a member's parameters must be on the process that writes them
+                raise ValueError("run.population_split = 'members' trains in one process; with several processes "
+                                 "train one seed (--run.num-seeds 1 --run.cpu-devices 1: the default preset trains "
+                                 "two) or split the population's envs (--run.population-split envs)")
             if self.run.num_seeds % num_devices:
                 raise ValueError(f"run.num_seeds must be a multiple of the {num_devices} devices with "
                                  f"run.population_split = 'members', got {self.run.num_seeds!r}")

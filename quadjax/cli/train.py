@@ -2,8 +2,8 @@
 
     python -m quadjax.train                                  # default preset, CPU-sized
     python -m quadjax.train --preset quick --run.seed 3 --sac.num-envs 512
-    python -m quadjax.train --config runs/paper_hover-seed0-20261213-120000/config.json --run.seed 1
-    python -m quadjax.train --resume runs/paper_hover-seed0-20261213-120000
+    python -m quadjax.train --config RUN_DIR/config.json --run.seed 1   # a run's config, another seed
+    python -m quadjax.train --resume RUN_DIR     # RUN_DIR: a run's directory, runs/paper_hover-seed0-TIME
     python -m quadjax.train --run-dir runs/two --run.num-seeds 1 --run.cpu-devices 1 \\
         --coordinator 127.0.0.1:4711 --num-processes 2 --process-id 0   # and --process-id 1 beside it
     python -m quadjax.train --preset robust --dry-run        # a pipeline preset: its stages' commands
@@ -176,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
         config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
+        config.validate(num_processes=args.num_processes)  # before connecting to the other processes
         if args.dry_run:
             print(json.dumps(config.to_dict(), indent=2))
             return 0

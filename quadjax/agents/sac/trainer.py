@@ -256,11 +256,7 @@ def make_trainer(config: TrainConfig, devices: list | None = None) -> Trainer:
     other learning rates), runs the programs the first one traced and compiled. Each call returns
     its own `Trainer`, with its own `config` and `settings`."""
     devices = tuple(devices or jax.devices())
-    config.validate(num_devices=len(devices))
-    if config.splits_members and jax.process_count() > 1:  # a member's parameters must be on the writing process
-        raise ValueError("run.population_split = 'members' trains in one process; with several processes "
-                         "train one seed (--run.num-seeds 1 --run.cpu-devices 1: the default preset trains two) or "
-                         "split the population's envs (--run.population-split envs)")
+    config.validate(num_devices=len(devices), num_processes=jax.process_count())
     built = _built_trainer(program_config(config), devices)
     return dataclasses.replace(built, config=config, settings=SACSettings.of(config))
 
