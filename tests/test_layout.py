@@ -6,6 +6,7 @@ docs, docstrings and notebooks name only files and quadjax modules that exist.""
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -138,6 +139,8 @@ SOURCE_DIRS = ("quadjax", "benchmarks", "experiments", "tests", "docs", "train",
 """Paths under these are checked; eval/ and policies/ also hold outputs that commands write."""
 NOT_PATHS = {"quadjax/SingleRotorFailure-v0"}
 """Names shaped like paths that are not: the Gymnasium id."""
+PLACEHOLDER_STEMS = {"NAME", "PRESET"}
+"""File names that stand for any (train/NAME.toml: a preset)."""
 DATA_PACKAGES = {"quadjax.presets", "quadjax.presets.pipelines", "quadjax.assets"}
 """Packages pyproject.toml maps from data folders (train/, quadjax/assets/)."""
 PATH = re.compile(r"(?<![\w/.-])((?:" + "|".join(re.escape(d) for d in SOURCE_DIRS) + r")/[\w./-]*[\w/])")
@@ -146,10 +149,9 @@ FILE_SUFFIXES = {"json", "jsonl", "csv", "npz", "toml", "md", "py", "msgpack", "
 
 
 def _stale_paths(text: str) -> set[str]:
-    """Repository paths in `text` that do not exist (placeholders in capitals, like train/NAME.toml, skipped)."""
+    """Repository paths in `text` that do not exist (placeholders like train/NAME.toml skipped)."""
     found = {m.group(1).rstrip(".") for m in PATH.finditer(text)}
-    return {p for p in found - NOT_PATHS
-            if not any(part.split(".")[0].isupper() for part in p.split("/")) and not (ROOT / p).exists()}
+    return {p for p in found - NOT_PATHS if Path(p).stem not in PLACEHOLDER_STEMS and not (ROOT / p).exists()}
 
 
 def _module_file(parts: list[str]) -> Path | None:
@@ -157,27 +159,26 @@ def _module_file(parts: list[str]) -> Path | None:
     return next((f for f in (path / "__init__.py", path.with_suffix(".py")) if f.exists()), None)
 
 
-def _defined(path: Path, _seen: dict = {}) -> dict[str, set[str] | None]:  # noqa: B006 (a cache)
+@functools.cache
+def _defined(path: Path) -> dict[str, set[str] | None]:
     """A module's top-level names (a class: its methods and fields; else None), star imports followed."""
-    if path not in _seen:
-        names: dict[str, set[str] | None] = {}
-        for node in ast.parse(path.read_text()).body:
-            if isinstance(node, ast.ClassDef):
-                names[node.name] = {n.name for n in node.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
-                names[node.name] |= {t.id for n in node.body if isinstance(n, (ast.Assign, ast.AnnAssign))
-                                     for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
-                                     if isinstance(t, ast.Name)}
-            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                names[node.name] = None
-            elif isinstance(node, (ast.Assign, ast.AnnAssign)):
-                for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
-                    names.update({n.id: None for n in ast.walk(target) if isinstance(n, ast.Name)})
-            elif isinstance(node, ast.ImportFrom) and any(a.name == "*" for a in node.names):
-                names.update(_defined(_module_file(node.module.split("."))))
-            elif isinstance(node, (ast.Import, ast.ImportFrom)):
-                names.update({(a.asname or a.name).split(".")[0]: None for a in node.names})
-        _seen[path] = names
-    return _seen[path]
+    names: dict[str, set[str] | None] = {}
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.ClassDef):
+            names[node.name] = {n.name for n in node.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+            names[node.name] |= {t.id for n in node.body if isinstance(n, (ast.Assign, ast.AnnAssign))
+                                 for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+                                 if isinstance(t, ast.Name)}
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            names[node.name] = None
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names.update({n.id: None for n in ast.walk(target) if isinstance(n, ast.Name)})
+        elif isinstance(node, ast.ImportFrom) and any(a.name == "*" for a in node.names):
+            names.update(_defined(_module_file(node.module.split("."))))
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names.update({(a.asname or a.name).split(".")[0]: None for a in node.names})
+    return names
 
 
 def _resolves(ref: str) -> bool:
