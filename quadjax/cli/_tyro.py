@@ -66,15 +66,16 @@ def describe(parser: argparse.ArgumentParser, summary: str) -> str:
 
 
 def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str,
-                 groups: Sequence[str] | None = None) -> TrainConfig:
-    """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated.
+                 groups: Sequence[str] | None = None, num_processes: int = 1) -> TrainConfig:
+    """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated
+    for a run over `num_processes` processes (the training command's `--num-processes`).
     `groups` limits the options (and `--help`) to those concerns of the config ("task",
     "refine"), for a command that uses only them; None offers every field. A flag tyro
     cannot read ends the command with status 2 (tyro's own message); a value that fails
     `validate` raises ValueError naming the field."""
     if groups is None:
         config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
-        return config.validate()
+        return config.validate(num_processes=num_processes)
     return parse_options(default, rest, prog, description, groups)[0]
 
 

@@ -175,8 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         start = load_start(args)
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
-        config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]))
-        config.validate(num_processes=args.num_processes)  # before connecting to the other processes
+        # Validated for its processes here, before they connect to each other.
+        config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]),
+                              num_processes=args.num_processes)
         if args.dry_run:
             print(json.dumps(config.to_dict(), indent=2))
             return 0
