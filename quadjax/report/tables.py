@@ -363,7 +363,8 @@ def readme_section(report_dir: str | Path, readme_dir: str | Path) -> str:
 which reruns the whole evaluation (SPEC section 5: five maneuvers, each also with {s['wind_level']:g} m/s wind,
 {s['seeds']} seeds, {s['duration_s']:g} s, rotor {s['failed_rotor']} failed at t = 0; plus a robustness sweep)
 for the shipped policy `{s['policy']}` and the classical relaxed-hover baseline (`quadjax/baseline/controller.py`), then
-rewrites this section. rmse over the seeds that did not crash.
+rewrites this section. rmse: the root mean square goal error from t = 5 s to the end (land: to 20 s),
+over the seeds that did not crash.
 
 {chr(10).join(lines)}
 
