@@ -307,17 +307,24 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path, monkeypatch):
     done_before = len(rows(killed))
     assert 2 <= done_before < 4
 
+    ran = []
+
     def guarded_trainer(config, *args, **kwargs):
+        """The trainer, whose `init` reports each time it runs (a host callback runs only when the
+        program does, not when its shapes are traced); with `init`'s shardings, so that the restored
+        state is the one the chunk was compiled for."""
         trainer = make_trainer(config, *args, **kwargs)
+        shardings = jax.tree.map(lambda x: x.sharding, jax.eval_shape(trainer.init, trainer.initial_key()))
 
         def init(key):
-            assert isinstance(key, jax.core.Tracer), "the resume ran init for a state it throws away"
+            jax.debug.callback(lambda: ran.append("init"))
             return trainer.init(key)
-        return dataclasses.replace(trainer, init=init)
+        return dataclasses.replace(trainer, init=jax.jit(init, out_shardings=shardings))
 
     monkeypatch.setattr(training, "make_trainer", guarded_trainer)
     train(run_dir=killed, resume=True, progress=False)
     monkeypatch.undo()
+    assert not ran, "the resume ran init for a state it throws away"
     got, want = rows(killed), rows(whole)
     assert [r["chunk"] for r in got] == ["0", "1", "2", "3"]  # nothing lost, nothing duplicated
     for g, w in zip(got, want, strict=True):
@@ -332,19 +339,23 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path, monkeypatch):
 
 
 def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothing_new(tmp_path):
-    """A fresh state and the same state saved and restored must have the same avals (shape, dtype,
-    weak type) and shardings: the chunk program is keyed on them, and a mismatch (the vehicle
-    parameters, Python floats, used to come out of `init` weakly typed) made a resumed run
-    compile a second chunk. A resume restores through `init`'s shapes (`jax.eval_shape`, as
-    `train` does: nothing compiled or run), and so does a restore into a state."""
+    """A fresh state, the same state saved and restored, and the state a chunk hands back must
+    all have the same avals (shape, dtype, weak type) and shardings: the chunk program is keyed
+    on them. A mismatch made a run compile a second chunk: the vehicle parameters, Python floats,
+    used to come out of `init` weakly typed (a resumed run's second program), and on one device
+    the chunk's output used to lose `init`'s sharding of the envs (every run's second chunk, at
+    its second call). A resume restores through `init`'s shapes (`jax.eval_shape`, as `train`
+    does: nothing compiled or run), and so does a restore into a state."""
     trainer = make_trainer(tiny_config())
     state = trainer.init(trainer.initial_key())
     save_checkpoint(tmp_path / "checkpoint.msgpack", state, 1)
     kinds = lambda tree: [(jax.typeof(x), x.sharding) for x in jax.tree.leaves(tree)]  # noqa: E731
+    fresh = kinds(state)
     for like in (jax.eval_shape(trainer.init, trainer.initial_key()), state):
         restored = to_devices(load_checkpoint(tmp_path / "checkpoint.msgpack", like)[0], like)
-        assert kinds(restored) == kinds(state)
+        assert kinds(restored) == fresh
     assert not any(jax.typeof(x).weak_type for x in jax.tree.leaves(state))
+    assert kinds(trainer.chunk(state)[0]) == fresh  # (the chunk donates `state`: its kinds were read first)
 
 
 def test_the_progress_bar_is_text_where_a_notebook_bar_could_not_draw(monkeypatch):

@@ -527,7 +527,9 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
 
     shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
     jit_init = jax.jit(init, out_shardings=shardings)
-    jit_chunk = jax.jit(chunk, donate_argnums=0)
+    # The chunk hands its state back with `init`'s shardings: on one device XLA would otherwise return
+    # the envs' shards unsharded, and the second call would compile a second program.
+    jit_chunk = jax.jit(chunk, donate_argnums=0, out_shardings=(shardings, None))
 
     evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
     members = make_evaluator(config, env, actor, obs_mean, obs_std, population=population,
