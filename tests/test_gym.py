@@ -185,23 +185,24 @@ def test_vector_same_step_reproduces_wrap_for_training():
 
 
 def test_vector_disabled_autoreset_and_reset_mask():
-    n = 3
+    n = 4  # as in the tests above: the same compiled reset
     venv = ge.QuadrotorVectorEnv(n, CONFIG, autoreset_mode=AutoresetMode.DISABLED)
     venv.reset(seed=1)
     for a in _actions(L, n):
         obs, *_ = venv.step(a)
-    mask = np.array([True, False, True])
+    mask = np.array([True, False, True, False])
     new, infos = venv.reset(options={"reset_mask": mask})
-    np.testing.assert_array_equal(new[1], obs[1])
-    np.testing.assert_allclose(infos["time"], [0.0, L * 0.01, 0.0], rtol=1e-6)
+    np.testing.assert_array_equal(new[~mask], obs[~mask])
+    assert not (new[mask] == obs[mask]).all(axis=1).any(), "the masked envs start new episodes"
+    np.testing.assert_allclose(infos["time"], [0.0, L * 0.01, 0.0, L * 0.01], rtol=1e-6)
     with pytest.raises(ValueError, match="reset_mask"):
-        venv.reset(options={"reset_mask": np.ones(2, bool)})
+        venv.reset(options={"reset_mask": np.ones(3, bool)})
 
 
 def test_make_vec_and_seed_lists():
-    envs = gym.make_vec(ge.ENV_ID, num_envs=2, config=CONFIG)
+    envs = gym.make_vec(ge.ENV_ID, num_envs=4, config=CONFIG)  # 4: the vector tests' compiled reset
     assert isinstance(envs.unwrapped, ge.QuadrotorVectorEnv)
-    obs, _ = envs.reset(seed=[11, 12])
+    obs, _ = envs.reset(seed=[11, 12, 13, 14])
     np.testing.assert_array_equal(obs[1], ge.QuadrotorGymEnv(CONFIG).reset(seed=12)[0])
     with pytest.raises(ValueError, match="num_envs"):
         envs.reset(seed=[1, 2, 3])
