@@ -341,11 +341,11 @@ def test_resume_after_sigkill_equals_uninterrupted_run(tmp_path, monkeypatch):
 def test_a_restored_state_has_the_fresh_states_types_so_resuming_compiles_nothing_new(tmp_path):
     """A fresh state, the same state saved and restored, and the state a chunk hands back must
     all have the same avals (shape, dtype, weak type) and shardings: the chunk program is keyed
-    on them. A mismatch made a run compile a second chunk: the vehicle parameters, Python floats,
-    used to come out of `init` weakly typed (a resumed run's second program), and on one device
-    the chunk's output used to lose `init`'s sharding of the envs (every run's second chunk, at
-    its second call). A resume restores through `init`'s shapes (`jax.eval_shape`, as `train`
-    does: nothing compiled or run), and so does a restore into a state."""
+    on them. The vehicle parameters, Python floats, used to come out of `init` weakly typed (a
+    resumed run compiled a second chunk), and on one device the chunk's output used to lose
+    `init`'s sharding of the envs (a second signature at every run's second call). A resume
+    restores through `init`'s shapes (`jax.eval_shape`, as `train` does: nothing compiled or
+    run), and so does a restore into a state."""
     trainer = make_trainer(tiny_config())
     state = trainer.init(trainer.initial_key())
     save_checkpoint(tmp_path / "checkpoint.msgpack", state, 1)

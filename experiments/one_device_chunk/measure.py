@@ -1,5 +1,5 @@
-"""Seconds of a preset's first three training chunks on one device, and how many chunk programs
-the trainer compiled (see README.md).
+"""Seconds of a preset's first three training chunks on one device, and how many signatures JAX's
+dispatch holds for the chunk (`_cache_size()`; see README.md).
 
     python experiments/one_device_chunk/measure.py [PRESET]
 """
@@ -25,7 +25,7 @@ def main(preset: str = "paper_hover") -> None:
         t0 = time.perf_counter()
         state, metrics = trainer.chunk(state)
         jax.block_until_ready(metrics)
-        print(f"chunk call {call}: {time.perf_counter() - t0:.1f} s, programs compiled: "
+        print(f"chunk call {call}: {time.perf_counter() - t0:.1f} s, dispatch entries: "
               f"{trainer.jit_chunk._cache_size()}")
 
 

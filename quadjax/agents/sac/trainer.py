@@ -528,7 +528,7 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
     shardings = TrainState(replicated=NamedSharding(mesh, rep_spec), local=NamedSharding(mesh, loc_spec))
     jit_init = jax.jit(init, out_shardings=shardings)
     # The chunk hands its state back with `init`'s shardings: on one device XLA would otherwise return
-    # the envs' shards unsharded, and the second call would compile a second program.
+    # the envs' shards unsharded, and each run's second call would be another signature for JAX.
     jit_chunk = jax.jit(chunk, donate_argnums=0, out_shardings=(shardings, None))
 
     evaluate = make_evaluator(config, env, actor, obs_mean, obs_std)
