@@ -468,7 +468,7 @@ def throughput(sizes: tuple[int, ...], seconds: float, mjx: bool = True, scan_st
     if not mjx:
         res["mjx_error"] = "skipped (--no-mjx)"
     else:
-        out = subprocess.run([sys.executable, __file__, "--mjx_worker", json.dumps([list(sizes), seconds])],
+        out = subprocess.run([sys.executable, __file__, "--mjx-worker", json.dumps([list(sizes), seconds])],
                              cwd=ROOT, capture_output=True, text=True, timeout=900)
         line = next((x for x in reversed(out.stdout.splitlines()) if x.startswith("MJX ")), None)
         got = json.loads(line[4:]) if line else {}
