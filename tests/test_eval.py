@@ -229,7 +229,9 @@ def test_cli_end_to_end_with_readme(tmp_path, capsys):
 
 
 def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
-    """A training run directory is evaluated through its checkpoint's actor, exactly as its export."""
+    """A training run directory without an exported policy is evaluated through its checkpoint's
+    actor, exactly as its export; one with exported policies through its policy to fly (refined,
+    else best, else latest: the one the training command names)."""
     from quadjax.agents.sac.trainer import make_trainer
     from quadjax.policy.export import export_policy
     from quadjax.runs.checkpoint import save_checkpoint
@@ -258,6 +260,16 @@ def test_checkpoint_run_directory_gives_the_same_policy(tmp_path):
     (run / "checkpoint.msgpack").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="corrupt"):
         load_policy(run)
+
+    # Exported policies: the policy to fly, whatever the checkpoint holds (garbage, here).
+    for name in ("policy.npz", "best_policy.npz", "refined_policy.npz"):
+        shutil.copy(tmp_path / "direct.npz", run / name)
+        policy, source = load_policy(run)
+        assert source == str(run / name)
+        np.testing.assert_array_equal(policy(obs), direct(obs))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="not a training run"):
+        load_policy(tmp_path / "empty")
 
 
 def test_the_readme_results_region_is_the_one_generated_from_its_report():

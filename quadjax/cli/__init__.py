@@ -15,10 +15,10 @@ COMMANDS = {
     "train": "train a policy with SAC (and refine it), or run a pipeline preset's stages: the main job",
     "eval": "evaluate a policy on the SPEC section 5 suite, with figures and videos",
     "refine": "refine a trained policy through the differentiable simulator",
-    "distill": "distil per-rotor policies into one any-rotor student",
+    "distill": "distil a rotor-1 policy (or the baseline) into one any-rotor student through the symmetries",
     "scenarios": "the scenario report: every rotor, upsets, windy saddle, vehicle corners",
     "render": "render a flight offscreen with MuJoCo (GIF or MP4)",
-    "mjcf": "write the MuJoCo model (MJCF) of the vehicle",
+    "mjcf": "regenerate the packaged MuJoCo model of the vehicle (quadjax/assets/quadrotor.xml)",
 }
 """Command name -> one line of help; the code is in `quadjax.cli.<name>`."""
 

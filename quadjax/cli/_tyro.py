@@ -58,11 +58,12 @@ def parse(args_type: type[T], argv: Sequence[str] | None, prog: str, doc: str | 
     return tyro.cli(args_type, args=argv, prog=prog, description=description(doc or ""))
 
 
-def describe(parser: argparse.ArgumentParser, summary: str) -> str:
-    """tyro's description: `summary`, the pre-parsed options' help, and how the fields read."""
+def describe(parser: argparse.ArgumentParser, summary: str, start: str) -> str:
+    """tyro's description: `summary`, the pre-parsed options' help, and how the fields read;
+    `start` names the config whose values the defaults show ("the paper_hover preset")."""
     options = parser.format_help().split("\n\n", 1)[-1].strip()
-    return (f"{summary}\n\n{options}\n\nThe options below set the starting config's fields (their defaults "
-            f"shown are its values): tuples as separate words, booleans as --x / --no-x.")
+    return (f"{summary}\n\n{options}\n\nThe options below set the starting config's fields; the defaults "
+            f"shown are {start}'s values. Tuples as separate words, booleans as --x / --no-x.")
 
 
 def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str,

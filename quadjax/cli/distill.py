@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         if missing and not wants_help:
             raise ValueError(f"{', '.join(missing)} required")
         task, options = parse_options(load_preset(args.preset or "any_rotor_hover"), rest, PROG,
-                                      describe(parser, __doc__.split("\n\n")[0]), GROUPS,
+                                      describe(parser, __doc__.split("\n\n")[0],
+                                               f"the {args.preset or 'any_rotor_hover'} preset"), GROUPS,
                                       {"distill": DistillConfig()})
         config = options["distill"]
         widths = config.student_hidden

@@ -1,14 +1,14 @@
 """Evaluate a policy and the classical baseline on the SPEC section 5 suite: `python -m quadjax.eval`.
 
     python -m quadjax.eval --policy policies/tracking.npz --out eval/tracking --readme README.md   # the README's table
-    python -m quadjax.eval --policy runs/paper_hover-seed0-...           # a training run (its checkpoint)
+    python -m quadjax.eval --policy runs/paper_hover-seed0-...           # a training run (its policy to fly)
     python -m quadjax.eval --policy policies/paper_hover.npz --seeds 4 --duration 6 --no-sweep
 
 Runs the five maneuvers (hover, land, circle_xy, circle_yz, saddle), each also with
 wind (level 2 m/s by default), over many seeds at once (one vmapped JAX simulation
 per controller), 40 s each with rotor 1 failed at t = 0, for the learned policy
-(an exported `.npz` run through `quadjax.policy.runtime`, exactly as a user imports it,
-or the actor of a training checkpoint) and for the relaxed-hover baseline
+(an exported `.npz` run through `quadjax.policy.runtime`, exactly as a user imports it;
+a training run directory gives its policy to fly, `quadjax.runs.loading.load_policy`) and for the relaxed-hover baseline
 (`quadjax.baseline`), on the same seeds. Also a robustness sweep (wind level 0..5
 m/s, mass, inertia and thrust coefficient scaled by 0.8..1.2, on the hover). Writes
 `report.md` (one page, with the figures), `summary.md`, `summary.json` and the PNGs
@@ -47,9 +47,10 @@ class Args:
     """The options of `python -m quadjax.eval`."""
 
     policy: str
-    """exported policy (.npz), training run directory or checkpoint (.msgpack)"""
+    """exported policy (.npz), training run directory (its policy to fly: refined, else best, else latest) or
+    checkpoint (.msgpack)"""
     out: str | None = None
-    """report directory (None: eval/<policy name>)"""
+    """report directory (None: runs/eval/<policy name>; the shipped reports in eval/ are regenerated with --out)"""
     seeds: int = 100
     """perturbed starts per case"""
     duration: float = 40.0
@@ -64,8 +65,8 @@ class Args:
     """maneuver of the robustness sweep"""
     baseline: bool = True
     """also evaluate the classical relaxed-hover baseline on the same seeds"""
-    param_preset: str = "paper"
-    """vehicle parameter preset (quadjax.sim.params.PRESETS) the policy must match"""
+    vehicle_preset: str = "paper"
+    """vehicle preset (quadjax.sim.params.PRESETS) the policy must match"""
     failed_rotor: int = 1
     """rotor 1..4 that fails at t = 0"""
     seed: int = 0
@@ -77,7 +78,7 @@ class Args:
     video_case: str | None = None
     """maneuver of the videos (None: saddle, or the first of --maneuvers)"""
     video_format: Literal["gif", "mp4"] = "gif"
-    """video format (mp4 needs ffmpeg: pip install imageio-ffmpeg)"""
+    """video format (mp4 needs ffmpeg: pip install -e ".[video]")"""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -104,14 +105,14 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--wind must be >= 0, got {args.wind}")
         if args.failed_rotor not in (1, 2, 3, 4):
             raise EvalError(f"--failed-rotor must be 1..4, got {args.failed_rotor}")
-        if args.param_preset not in PRESETS:
-            raise EvalError(f"unknown parameter preset {args.param_preset!r}; choose from {', '.join(sorted(PRESETS))}")
+        if args.vehicle_preset not in PRESETS:
+            raise EvalError(f"unknown vehicle preset {args.vehicle_preset!r}; choose from {', '.join(sorted(PRESETS))}")
         video_case = args.video_case or ("saddle" if "saddle" in maneuvers else maneuvers[0])
         if args.video and video_case not in maneuvers:
             raise EvalError(f"--video-case {video_case!r} is not one of --maneuvers ({', '.join(maneuvers)})")
         policy, source = load_policy(args.policy)
         name = Path(args.policy).stem if Path(args.policy).suffix else Path(args.policy).name
-        out = Path(args.out) if args.out else Path("eval") / name
+        out = Path(args.out) if args.out else Path("runs") / "eval" / name
         if out.exists() and not out.is_dir():  # found out before the suite runs, not after
             raise EvalError(f"--out {out} is a file, not a directory")
         if args.readme:
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         results = run_suite(policy, policy_name="policy", seeds=args.seeds, duration_s=args.duration,
                             maneuvers=maneuvers, wind_level=args.wind, sweep=args.sweep,
-                            sweep_maneuver=args.sweep_maneuver, preset=args.param_preset,
+                            sweep_maneuver=args.sweep_maneuver, preset=args.vehicle_preset,
                             failed_rotor=args.failed_rotor, seed=args.seed, baseline=args.baseline,
                             command=command, policy_path=source)
         results["suite_seconds"] = time.perf_counter() - t0

@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", help="output directory for refine.csv and refined_policy.npz "
                         "(default: the run directory, or RUN_ROOT/refine-NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
-                        help="show a progress bar (default: on)")
+                        help="show a progress bar (default: True)")
     return parser
 
 
@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
             config = config.replace(**{"sac.actor_hidden": widths})
         # Asked to refine, it refines all its iterations (--eval.stop-on-pass stops at the first pass).
         config = config.replace(**{"eval.stop_on_pass": False})
-        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0]), GROUPS)
+        shown = f"the {args.preset or DEFAULT_PRESET} preset" if args.policy is None else f"--policy {args.policy}"
+        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0], shown), GROUPS)
         iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
         if iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {iterations}")

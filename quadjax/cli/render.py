@@ -59,7 +59,7 @@ class Args:
     wind: float = 0.0
     """wind level V (m/s)"""
     seed: int = 0
-    """perturbation seed (seed N of the evaluation report)"""
+    """perturbation seed: the first start of `python -m quadjax.eval --seed N` (0: the report's first start)"""
     duration: float | None = None
     """seconds simulated (None: --end rounded up, or 40)"""
     start: float = 0.0
@@ -72,8 +72,8 @@ class Args:
     """video size WIDTHxHEIGHT (pixels)"""
     camera: Literal["overview", "chase"] = "overview"
     """overview: fixed, fits the goal path and the flight; chase: follows the vehicle"""
-    param_preset: str = "paper"
-    """vehicle parameter preset (quadjax.sim.params.PRESETS)"""
+    vehicle_preset: str = "paper"
+    """vehicle preset (quadjax.sim.params.PRESETS)"""
     failed_rotor: int = 1
     """rotor 1..4 that fails at t = 0 (0: none)"""
 
@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
             width, height = (int(v) for v in args.size.lower().split("x"))
         except ValueError as err:
             raise ValueError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from err
-        if args.param_preset not in PRESETS:
-            raise ValueError(f"unknown parameter preset {args.param_preset!r}; "
+        if args.vehicle_preset not in PRESETS:
+            raise ValueError(f"unknown vehicle preset {args.vehicle_preset!r}; "
                              f"choose from {', '.join(sorted(PRESETS))}")
         if args.failed_rotor not in (0, 1, 2, 3, 4):
             raise ValueError(f"--failed-rotor must be 1..4 (or 0: no failure), got {args.failed_rotor}")
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                                      + (f", rotor {args.failed_rotor} failed" if args.failed_rotor
                                         else ", no rotor failed"))
         run = simulate(controller, args.maneuver, wind_level=args.wind, duration_s=duration, seed=args.seed,
-                       preset=args.param_preset, failed_rotor=args.failed_rotor)
+                       preset=args.vehicle_preset, failed_rotor=args.failed_rotor)
         path = render_rollout(run, args.out, config)
     except RenderUnavailable as err:
         print(f"error: cannot render: {err}", file=sys.stderr)

@@ -1,7 +1,7 @@
 """Robustness scenarios: `python -m quadjax scenarios`.
 
     python -m quadjax scenarios --policy robust=policies/robust.npz --policy paper_hover=policies/paper_hover.npz \\
-        --out eval/scenarios
+        --out eval/scenarios                        # the shipped report
     python -m quadjax scenarios --policy policies/robust.npz --seeds 4 --duration 6 --scenarios rotors,upset
 
 Named groups of evaluation cases (`quadjax.report.scenarios.SCENARIOS`), flown by every given
@@ -15,9 +15,10 @@ baseline (designed for each failed rotor) on the same seeds, 40 s each:
   wind     the saddle at wind levels 0..5 m/s (SPEC section 5 gusts);
   corners  hover at the 64 corners of the domain randomisation box (`randomization.param_corners`).
 
-The first policy is checked against the robust preset's pass criteria (issue 7), with the
-second as its reference. Writes `scenarios.md` (one table per scenario, the criteria) and
-`scenarios.json` into --out. Also runnable as `python -m quadjax.cli.scenarios`.
+The first policy is checked against the robust preset's pass criteria (policies/robust.md,
+`quadjax.report.scenarios.robust_targets`), with the second as its reference. Writes
+`scenarios.md` (one table per scenario, the criteria) and `scenarios.json` into --out. Also
+runnable as `python -m quadjax.cli.scenarios`.
 """
 
 from __future__ import annotations
@@ -68,11 +69,12 @@ class Args:
     """The options of `python -m quadjax scenarios`."""
 
     policy: Annotated[tuple[str, ...], tyro.conf.UseAppendAction]
-    """[NAME=]PATH of a policy (.npz, run directory, checkpoint); repeat to compare: first checked, second reference"""
+    """[NAME=]PATH of a policy (.npz, run directory, checkpoint; required); repeat to compare: first checked, second
+    reference"""
     scenarios: tuple[str, ...] = tuple(SCENARIOS)
     """scenarios to fly (space- or comma-separated)"""
-    out: str = "eval/scenarios"
-    """report directory"""
+    out: str = "runs/scenarios"
+    """report directory (the shipped report in eval/scenarios is regenerated with --out eval/scenarios)"""
     seeds: int = 100
     """perturbed starts per case"""
     duration: float = 40.0
@@ -81,8 +83,8 @@ class Args:
     """seed of the perturbations and wind directions"""
     baseline: bool = True
     """also fly the classical relaxed-hover baseline (designed for each failed rotor)"""
-    param_preset: str = "paper"
-    """vehicle parameter preset (quadjax.sim.params.PRESETS) the policies must match"""
+    vehicle_preset: str = "paper"
+    """vehicle preset (quadjax.sim.params.PRESETS) the policies must match"""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,14 +102,14 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--out {args.out} is a file, not a directory")
         if not args.duration > 5.0:
             raise EvalError(f"--duration must be > 5 (s; rmse is taken over t >= 5 s), got {args.duration}")
-        controllers = dict(_policy_factory(spec, args.param_preset) for spec in args.policy)
+        controllers = dict(_policy_factory(spec, args.vehicle_preset) for spec in args.policy)
         if len(controllers) != len(args.policy):
             raise EvalError("two --policy entries have the same name; name them NAME=PATH")
         if args.baseline:
             if "baseline" in controllers:
                 raise EvalError("the name 'baseline' is the classical controller's; name the policy otherwise "
                                 "(NAME=PATH) or pass --no-baseline")
-            controllers["baseline"] = _baseline_factory(args.param_preset)
+            controllers["baseline"] = _baseline_factory(args.vehicle_preset)
         t0 = time.perf_counter()
         results = run_scenarios(controllers, names, seeds=args.seeds, duration_s=args.duration, seed=args.seed)
         results["seconds"] = time.perf_counter() - t0

@@ -52,6 +52,7 @@ from quadjax.policy.runtime import Policy
 from quadjax.rollout.evaluation import hover_check
 from quadjax.runs import distributed, pipeline
 from quadjax.runs.checkpoint import CheckpointError
+from quadjax.runs.loading import policy_to_fly
 from quadjax.runs.training import TrainingDiverged, train
 
 __all__ = ["build_parser", "load_start", "pipeline_source", "parse_config", "main", "summary", "held_out_check"]
@@ -75,11 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME; a pipeline: "
                         "RUN_ROOT/NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
-                        help="show a progress bar (default: on)")
+                        help="show a progress bar (default: True)")
     parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
-                        help="at the end of a run evaluated on the hover, fly the policy it prints through "
-                             "quadjax.inference on the SPEC hover check (100 seeds, 40 s; other starts than the "
-                             "evaluations that chose it) and write hover_check.json (default: on)")
+                        help="at the end of a run evaluated on the hover, run the SPEC hover check (100 seeds, "
+                             "40 s, through quadjax.inference) on the policy to fly, from other starts than the "
+                             "evaluations that chose it, and write hover_check.json (default: True)")
     parser.add_argument("--dry-run", action="store_true",
                         help="print the resolved config (a pipeline: its stages' commands) and exit")
     multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
@@ -104,6 +105,15 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
             raise ValueError(f"--config: no file {path}")
         return load_preset(str(path)) if path.suffix == ".toml" else TrainConfig.load(path)
     return load_preset(args.preset or DEFAULT_PRESET)
+
+
+def start_name(args: argparse.Namespace) -> str:
+    """What `load_start` reads, in words (`--help` names it: its defaults are its values)."""
+    if args.resume:
+        return f"the run {args.resume}"
+    if args.config:
+        return f"the config {args.config}"
+    return f"the {args.preset or DEFAULT_PRESET} preset"
 
 
 def pipeline_source(args: argparse.Namespace) -> Path | None:
@@ -176,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume and rest and not wants_help:
             raise ValueError(f"--resume continues the run on its saved config; do not pass {rest}")
         # Validated for its processes here, before they connect to each other.
-        config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0]),
+        config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0], start_name(args)),
                               num_processes=args.num_processes)
         if args.dry_run:
             print(json.dumps(config.to_dict(), indent=2))
@@ -208,21 +218,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _policy_to_fly(run_dir: Path) -> str | None:
-    """The file name of the run's policy to fly: refined, else best evaluated, else latest."""
-    names = [n for n in ("refined_policy.npz", "best_policy.npz", "policy.npz") if (run_dir / n).exists()]
-    return names[0] if names else None
-
-
 def held_out_check(run_dir: Path, seeds: int = 100, duration_s: float = 40.0) -> str | None:
     """The SPEC hover check (`quadjax.rollout.evaluation.hover_check`: rotor 1 failed, `seeds`
     SPEC starts, `duration_s` s) of the run's policy to fly, at the run's `eval.pass_rmse`,
     written to `hover_check.json`: figures from other starts than the evaluations that chose the
     policy. A line saying what it measured; None for a run not evaluated on the hover, or without
     a policy yet."""
-    name = _policy_to_fly(run_dir)
-    if name is None or not (run_dir / "config.json").exists():
+    path = policy_to_fly(run_dir)
+    if path is None or not (run_dir / "config.json").exists():
         return None
+    name = path.name
     config = TrainConfig.load(run_dir / "config.json")
     if config.eval.trajectory != "hover":
         return None
@@ -242,9 +247,10 @@ def held_out_check(run_dir: Path, seeds: int = 100, duration_s: float = 40.0) ->
 def summary(run_dir: Path) -> str:
     """The policy to fly (refined, else best evaluated, else latest), its evaluation's figures
     and whether they pass, and the training curves' figure."""
-    name = _policy_to_fly(run_dir)
-    if name is None or not (run_dir / "config.json").exists():
+    path = policy_to_fly(run_dir)
+    if path is None or not (run_dir / "config.json").exists():
         return f"no policy in {run_dir} yet"
+    name = path.name
     config = TrainConfig.load(run_dir / "config.json")
     meta = Policy.load(run_dir / name).metadata
     lines = [f"policy to fly: {run_dir / name}"]

@@ -11,7 +11,7 @@ Named groups of evaluation cases (`SCENARIOS`), flown by every given policy (thr
   wind     the saddle at wind levels 0..5 m/s (SPEC section 5 gusts);
   corners  hover at the 64 corners of the domain randomisation box (`randomization.param_corners`).
 
-`robust_targets` checks the robust preset's pass criteria (issue 7) against the figures.
+`robust_targets` checks the robust preset's pass criteria (policies/robust.md) against the figures.
 `write_scenario_report` writes `scenarios.md` (one table per scenario, the criteria) and
 `scenarios.json` into a directory. The command line is `python -m quadjax scenarios`
 (`quadjax.cli.scenarios`).

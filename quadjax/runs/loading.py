@@ -1,8 +1,9 @@
 """A policy from what training leaves on disk: `load_policy(path)`.
 
 `path` is an exported policy (`.npz`, loaded with `quadjax.policy.runtime.Policy.load`), a
-training run directory (its `checkpoint.msgpack` and `config.json`), a pipeline run directory
-(its result, `quadjax.runs.pipeline`) or a checkpoint file
+training run directory (its policy to fly, `policy_to_fly`: the one the training command names
+at its end; before a run has exported one, the actor of its `checkpoint.msgpack`), a pipeline
+run directory (its result, `quadjax.runs.pipeline`) or a checkpoint file
 (`.msgpack`, with the run's `config.json` beside it). A checkpoint's deterministic actor is
 exported to a temporary `.npz` with `quadjax.policy.export.export_policy` and loaded back
 through `quadjax.policy.runtime`, so it runs the same code path as a user's exported file.
@@ -25,7 +26,17 @@ from quadjax.runs.pipeline import result_path
 from quadjax.sim.params import make_params
 from quadjax.task.env import observation_normalization
 
-__all__ = ["load_policy"]
+__all__ = ["POLICY_FILES", "load_policy", "policy_to_fly"]
+
+POLICY_FILES = ("refined_policy.npz", "best_policy.npz", "policy.npz")
+"""A training run's exported policies, the one to fly first: refined through the simulator, else
+the best evaluated, else the latest."""
+
+
+def policy_to_fly(run_dir: str | Path) -> Path | None:
+    """The training run's policy to fly (the first of `POLICY_FILES` it holds); None before it
+    has exported one."""
+    return next((Path(run_dir) / n for n in POLICY_FILES if (Path(run_dir) / n).is_file()), None)
 
 
 def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]:
@@ -55,7 +66,8 @@ def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]
 
 
 def load_policy(path: str | Path) -> tuple[Policy, str]:
-    """A policy from an exported `.npz`, a training or pipeline run directory or a checkpoint file.
+    """A policy from an exported `.npz`, a training or pipeline run directory or a checkpoint file,
+    and where it came from (a path, or the checkpoint's with " (actor)").
 
     Raises EvalError (or PolicyFileError, a ValueError) naming the problem."""
     path = Path(path)
@@ -66,11 +78,14 @@ def load_policy(path: str | Path) -> tuple[Policy, str]:
             raise EvalError(f"{path} is a pipeline run whose result {result} is not there yet (resume it with "
                             f"python -m quadjax.train --resume {path})")
         return Policy.load(result), str(result)
+    if path.is_dir() and (exported := policy_to_fly(path)) is not None:
+        return Policy.load(exported), str(exported)
     if path.is_dir():
         ckpt, config = path / "checkpoint.msgpack", path / "config.json"
         if ckpt.is_file() and config.is_file():
             return _policy_from_checkpoint(ckpt, config)
-        raise EvalError(f"{path} is a directory but not a training run (needs checkpoint.msgpack and config.json)")
+        raise EvalError(f"{path} is a directory but not a training run (needs an exported policy, "
+                        f"{', '.join(POLICY_FILES)}, or checkpoint.msgpack and config.json)")
     if path.suffix == ".msgpack":
         config = path.parent / "config.json"
         if not config.is_file():
