@@ -1,6 +1,7 @@
 """The `quadjax` command: every command it lists has a module with `main`, bad input exits 2, and the
 training commands the docs show are accepted as written."""
 
+import dataclasses
 import importlib
 import re
 import shlex
@@ -50,17 +51,40 @@ def test_field_help_is_one_paragraph_not_the_source_lines():
 
 
 @pytest.mark.parametrize("command, shown, hidden", [
-    ("refine", ("--run.seed", "--task.wind-range", "--vehicle.preset", "--refine.lr", "--eval.envs"), ("--sac.",)),
-    ("distill", ("--distill.lr", "--task.wind-range", "--vehicle.preset", "--eval.envs"),
-     ("--sac.", "--refine.", "--run.")),
+    ("refine", ("--run.seed", "--task.wind-range", "--vehicle.preset", "--refine.lr", "--eval.envs",
+                "--eval.stop-on-pass", "the paper_hover preset's values"),
+     ("--sac.", "--run.total-steps", "--run.tensorboard", "--run.cpu-devices", "--eval.every")),
+    ("distill", ("--distill.lr", "--task.wind-range", "--vehicle.preset", "--eval.envs", "--eval.seconds",
+                 "the any_rotor_hover preset's values"),
+     ("--sac.", "--refine.", "--run.", "--eval.every", "--eval.stop-on-pass", "--eval.pass-rmse")),
 ])
 def test_refine_and_distill_offer_only_the_fields_they_read(command, shown, hidden, capsys):
     with pytest.raises(SystemExit) as stop:
         main([command, "--help"])
-    out = capsys.readouterr().out
+    raw = capsys.readouterr().out
+    out = " ".join(raw.split())  # the help's words, unwrapped
     assert stop.value.code == 0
     assert all(flag in out for flag in shown), [flag for flag in shown if flag not in out]
-    assert not [flag for flag in hidden if flag in out]
+    # No option line of a hidden flag (a field's help may still name one in its text).
+    offered = [flag for flag in hidden if re.search(rf"^[\W]*(?<!`){re.escape(flag)}", raw, re.MULTILINE)]
+    assert not offered, offered
+
+
+def test_a_group_offered_in_part_sets_its_fields_and_keeps_the_others(capsys):
+    """`parse_options(..., only=...)`: the offered fields of a group take their flags, its other
+    fields keep the starting config's values, and a flag of a field not offered is refused."""
+    from quadjax.agents.config import load_preset
+    from quadjax.cli._tyro import parse_options
+
+    start = load_preset("quick")
+    only = {"run": ("seed",), "eval": ("envs", "seconds")}
+    config, _ = parse_options(start, ["--run.seed", "7", "--eval.envs", "8"], "prog", "", ("run", "eval"), only=only)
+    assert (config.run.seed, config.eval.envs) == (7, 8)
+    assert dataclasses.replace(config.run, seed=start.run.seed) == start.run
+    assert dataclasses.replace(config.eval, envs=start.eval.envs) == start.eval
+    with pytest.raises(SystemExit) as stop:
+        parse_options(start, ["--run.total-steps", "5"], "prog", "", ("run", "eval"), only=only)
+    assert stop.value.code == 2 and "total-steps" in capsys.readouterr().err
 
 
 # -- The training commands the docs show --------------------------------------------------------

@@ -11,8 +11,9 @@ import argparse
 import dataclasses
 import inspect
 import re
+import typing
 from collections.abc import Mapping, Sequence
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import tyro
 import tyro._docstrings
@@ -67,30 +68,55 @@ def describe(parser: argparse.ArgumentParser, summary: str, start: str) -> str:
 
 
 def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str,
-                 groups: Sequence[str] | None = None, num_processes: int = 1) -> TrainConfig:
+                 groups: Sequence[str] | None = None, num_processes: int = 1,
+                 only: Mapping[str, Sequence[str]] | None = None) -> TrainConfig:
     """`default` with the field overrides in `rest` (tyro: `--sac.num-envs 512`), validated
     for a run over `num_processes` processes (the training command's `--num-processes`).
     `groups` limits the options (and `--help`) to those concerns of the config ("task",
-    "refine"), for a command that uses only them; None offers every field. A flag tyro
+    "refine"), for a command that uses only them, and `only` to some fields of a group
+    (`parse_options`); None offers every field. A flag tyro
     cannot read ends the command with status 2 (tyro's own message); a value that fails
     `validate` raises ValueError naming the field."""
     if groups is None:
         config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
         return config.validate(num_processes=num_processes)
-    return parse_options(default, rest, prog, description, groups)[0]
+    return parse_options(default, rest, prog, description, groups, only=only)[0]
+
+
+def _fields_of(value: Any, names: Sequence[str]) -> Any:
+    """`value` (a config group) as a dataclass of its fields `names` alone, with their types,
+    help and values: what a command offers of a group it reads only in part."""
+    cls = type(value)
+    hints, helps = typing.get_type_hints(cls), _attribute_docstrings(cls) if _TYRO_PARSE else {}
+    unknown = [name for name in names if name not in hints]
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no fields {unknown}")
+    part = dataclasses.make_dataclass(
+        cls.__name__, [(name, Annotated[hints[name], tyro.conf.arg(help=helps.get(name))],
+                        dataclasses.field(default=getattr(value, name))) for name in names], frozen=True)
+    part.__doc__ = cls.__doc__
+    return part(**{name: getattr(value, name) for name in names})
 
 
 def parse_options(default: TrainConfig, rest: list[str], prog: str, description: str, groups: Sequence[str],
-                  extra: Mapping[str, Any] | None = None) -> tuple[TrainConfig, dict[str, Any]]:
+                  extra: Mapping[str, Any] | None = None,
+                  only: Mapping[str, Sequence[str]] | None = None) -> tuple[TrainConfig, dict[str, Any]]:
     """(`default` with `rest`'s overrides of the config groups in `groups`, validated; the
     parsed `extra` options). `extra` maps an option group's name to its default dataclass
     (`{"distill": DistillConfig()}`, read as `--distill.FIELD`); the groups not named keep
-    `default`'s values and are not offered."""
-    extra = dict(extra or {})
+    `default`'s values and are not offered. `only` maps a group to the fields of it offered
+    (`{"eval": ("envs", "seconds")}`), for a command that reads no others; every field where
+    a group is not in it."""
+    extra, only = dict(extra or {}), dict(only or {})
     values = {**extra, **{group: getattr(default, group) for group in groups}}
+    values.update({group: _fields_of(values[group], names) for group, names in only.items()})
     options = dataclasses.make_dataclass(
         "Options", [(name, type(value), dataclasses.field(default=value)) for name, value in values.items()],
         frozen=True)
     parsed = tyro.cli(options, default=options(**values), args=rest, prog=prog, description=description)
-    config = default.replace(**{group: getattr(parsed, group) for group in groups}).validate()
+    chosen = {group: getattr(parsed, group) for group in groups}
+    chosen.update({group: dataclasses.replace(getattr(default, group), **{name: getattr(chosen[group], name)
+                                                                          for name in names})
+                   for group, names in only.items()})
+    config = default.replace(**chosen).validate()
     return config, {name: getattr(parsed, name) for name in extra}

@@ -37,7 +37,7 @@ from quadjax.policy.runtime import Policy, PolicyFileError
 from quadjax.sim.params import make_params
 from quadjax.task.env import QuadrotorEnv, observation_normalization
 
-__all__ = ["GROUPS", "build_parser", "main"]
+__all__ = ["FIELDS", "GROUPS", "build_parser", "main"]
 
 PROG = "python -m quadjax distill"
 
@@ -45,6 +45,8 @@ PROG = "python -m quadjax distill"
 GROUPS = ("task", "vehicle", "eval")
 """The preset's concerns the command line offers: what the student flies and how it is evaluated
 (its observation scaling stays the preset's; its widths are distill.student_hidden)."""
+FIELDS = {"eval": ("envs", "trajectory", "seconds")}
+"""Of the evaluation, what the student's one evaluation reads (no schedule, no pass or stop)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         task, options = parse_options(load_preset(args.preset or "any_rotor_hover"), rest, PROG,
                                       describe(parser, __doc__.split("\n\n")[0],
                                                f"the {args.preset or 'any_rotor_hover'} preset"), GROUPS,
-                                      {"distill": DistillConfig()})
+                                      {"distill": DistillConfig()}, only=FIELDS)
         config = options["distill"]
         widths = config.student_hidden
         params = make_params(task.vehicle.preset)

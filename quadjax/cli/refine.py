@@ -43,6 +43,10 @@ __all__ = ["build_parser", "main"]
 PROG = "python -m quadjax refine"
 GROUPS = ("run", "task", "vehicle", "refine", "eval")
 """The config's concerns refinement reads, and so the ones its command line offers."""
+FIELDS = {"run": ("name", "seed", "run_root", "num_seeds", "population_split"),
+          "eval": ("envs", "trajectory", "seconds", "pass_rmse", "stop_on_pass", "confirm")}
+"""Of those, the groups it reads only in part: the fields it offers of them (SAC's length,
+checkpoints, logging, CPU split and evaluation schedule are the training command's)."""
 
 
 def _start(args: argparse.Namespace) -> tuple[TrainConfig, Any, str]:
@@ -104,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         # Asked to refine, it refines all its iterations (--eval.stop-on-pass stops at the first pass).
         config = config.replace(**{"eval.stop_on_pass": False})
         shown = f"the {args.preset or DEFAULT_PRESET} preset" if args.policy is None else f"--policy {args.policy}"
-        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0], shown), GROUPS)
+        config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0], shown), GROUPS,
+                              only=FIELDS)
         iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
         if iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {iterations}")
