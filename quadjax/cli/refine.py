@@ -81,8 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "trained the .npz, from its metadata)")
     parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine.iterations, "
                         "or 600 where that is 0)")
-    parser.add_argument("--out", help="output directory for refine.csv and refined_policy.npz "
-                        "(default: the run directory, or RUN_ROOT/refine-NAME-TIME)")
+    parser.add_argument("--out", help="output directory for refine.csv, refined_policy.npz (the best evaluated "
+                        "iterate) and refine_last_policy.npz (the last) (default: the run directory, or "
+                        "RUN_ROOT/refine-NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: True)")
     return parser
