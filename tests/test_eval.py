@@ -163,10 +163,15 @@ def test_run_maneuver_names_bad_arguments():
     for kwargs, message in ((dict(seeds=0), "seeds must be an integer >= 1"),
                             (dict(seeds=1.5), "seeds must be an integer >= 1"),
                             (dict(failed_rotor=5), "failed_rotor must be 1..4"),
-                            (dict(wind_level=-1.0), "wind_level must be >= 0"),
-                            (dict(duration_s=0.001), "duration_s must be at least one control step")):
+                            (dict(wind_level=-1.0), "wind_level must be finite and >= 0"),
+                            (dict(wind_level=float("inf")), "wind_level must be finite and >= 0"),
+                            (dict(duration_s=0.001), "duration_s must be finite and at least one control step"),
+                            (dict(duration_s=float("inf")), "duration_s must be finite")):
         with pytest.raises(ValueError, match=message):
             run_maneuver(policy, "hover", **kwargs)
+    for duration in (0.001, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="duration_s must be finite and at least one control step"):
+            run_cases(numpy_controller(policy), [Case("hover")], seeds=1, duration_s=duration)
     with pytest.raises(TypeError, match="Policy.load"):
         run_maneuver(str(SHIPPED), "hover")
 

@@ -118,6 +118,8 @@ def _rewrite(src: Path, dst: Path, **changes):
     ({"u_hover": np.asarray(2.0)}, "'u_hover' must be positive and below 1"),
     ({"obs_mean": np.full(22, np.nan, np.float32)}, "obs_mean holds non-finite"),
     ({"layer9_weight": np.zeros((4, 4), np.float32)}, "also holds"),
+    ({"format_version": np.asarray(np.nan)}, "'format_version' must be an integer, got nan"),
+    ({"num_layers": np.asarray(2.7)}, "'num_layers' must be an integer, got 2.7"),
 ])
 def test_mismatched_files_raise_clear_errors(policy_file, tmp_path, changes, message):
     bad = _rewrite(policy_file, tmp_path / "bad.npz", **changes)

@@ -279,6 +279,9 @@ def test_refine_cli_names_bad_inputs(tmp_path, capsys):
     assert "garbage.msgpack is not a readable quadjax checkpoint" in capsys.readouterr().err
     assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--iterations", "0"]) == 2
     assert "--iterations must be >= 1, got 0" in capsys.readouterr().err
+    # a config's refine.iterations = 0 means 600 here; asked for on the command line it is an error
+    assert main(["--policy", str(ROOT / "policies" / "paper_hover.npz"), "--refine.iterations", "0"]) == 2
+    assert "--refine.iterations must be >= 1, got 0" in capsys.readouterr().err
     assert main([]) == 2
     assert "--policy is required" in capsys.readouterr().err
     # the config's fields are tyro flags, checked as the training command checks them

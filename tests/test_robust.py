@@ -464,6 +464,8 @@ def test_distill_cli_names_bad_inputs(tmp_path, capsys):
     assert exit_info.value.code == 2 and "distill.student_hidden must be one or more positive widths" in err
     assert distill_main(["--teacher", "baseline", "--preset", "robust"]) == 2
     assert "--out required" in capsys.readouterr().err
+    assert distill_main(["--policy", "policies/paper_hover.npz", *common]) == 2  # the other commands' name
+    assert "--teacher required; the policy to distil is --teacher" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         distill_main(["--preset", "robust", "--help"])
     text = " ".join(capsys.readouterr().out.translate({ord(c): " " for c in "│╭╮╰╯─"}).split())

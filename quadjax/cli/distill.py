@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         missing = [f"--{name}" for name in ("teacher", "preset", "out") if getattr(args, name) is None]
         if missing and not wants_help:
-            raise ValueError(f"{', '.join(missing)} required")
+            hint = "; the policy to distil is --teacher" if "--policy" in rest and "--teacher" in missing else ""
+            raise ValueError(f"{', '.join(missing)} required{hint}")
         task, options = parse_options(load_preset(args.preset or "any_rotor_hover"), rest, PROG,
                                       describe(parser, __doc__.split("\n\n")[0],
                                                f"the {args.preset or 'any_rotor_hover'} preset"), GROUPS,

@@ -21,6 +21,7 @@ evaluation runs). The suite is `quadjax.report.suite.run_suite`, the report `qua
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 import sys
 import time
@@ -35,7 +36,7 @@ from quadjax.report.tables import readme_text, summary_table, update_readme, wri
 from quadjax.rollout.evaluation import EvalError
 from quadjax.runs.loading import load_policy
 from quadjax.sim.params import PRESETS
-from quadjax.sim.trajectories import MANEUVERS
+from quadjax.sim.trajectories import HOLD_TIME, MANEUVERS
 
 __all__ = ["Args", "main"]
 
@@ -99,10 +100,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise EvalError(f"unknown maneuver {m!r}; choose from {', '.join(MANEUVERS)}")
         if args.seeds < 1:
             raise EvalError(f"--seeds must be >= 1, got {args.seeds}")
-        if not args.duration > 0:
-            raise EvalError(f"--duration must be > 0, got {args.duration}")
-        if args.wind < 0:
-            raise EvalError(f"--wind must be >= 0, got {args.wind}")
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise EvalError(f"--duration must be finite and > 0 (s), got {args.duration}")
+        if not (math.isfinite(args.wind) and args.wind >= 0):
+            raise EvalError(f"--wind must be finite and >= 0 (m/s), got {args.wind}")
         if args.failed_rotor not in (1, 2, 3, 4):
             raise EvalError(f"--failed-rotor must be 1..4, got {args.failed_rotor}")
         if args.vehicle_preset not in PRESETS:
@@ -117,6 +118,9 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--out {out} is a file, not a directory")
         if args.readme:
             readme_text(args.readme)  # a missing file or region is found before the suite runs, not after
+        if args.duration <= HOLD_TIME:  # a short flight serves a video; say why its table is empty
+            print(f"note: the flights end at {args.duration:g} s, before the metric window opens at "
+                  f"{HOLD_TIME:g} s: the report has no rmse", file=sys.stderr)
         command = f"{PROG} " + " ".join(shlex.quote(a) for a in argv)
         t0 = time.perf_counter()
         results = run_suite(policy, policy_name="policy", seeds=args.seeds, duration_s=args.duration,

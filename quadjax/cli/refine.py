@@ -111,9 +111,15 @@ def main(argv: list[str] | None = None) -> int:
         shown = f"the {args.preset or DEFAULT_PRESET} preset" if args.policy is None else f"--policy {args.policy}"
         config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0], shown), GROUPS,
                               only=FIELDS)
-        iterations = args.iterations if args.iterations is not None else (config.refine.iterations or 600)
+        # A config's refine.iterations = 0 (SAC only) means 600 here, unless this command line set it.
+        flag = "--iterations" if args.iterations is not None else "--refine.iterations"
+        given = args.iterations is not None or any(a.split("=")[0] == flag for a in rest)
+        if args.iterations is not None:
+            iterations = args.iterations
+        else:
+            iterations = config.refine.iterations if given else (config.refine.iterations or 600)
         if iterations < 1:
-            raise ValueError(f"--iterations must be >= 1, got {iterations}")
+            raise ValueError(f"{flag} must be >= 1, got {iterations}")
         config = config.replace(**{"refine.iterations": iterations}).validate()
         trainer = make_trainer(config)
         if isinstance(start, Policy):

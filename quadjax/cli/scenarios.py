@@ -24,6 +24,7 @@ runnable as `python -m quadjax.cli.scenarios`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 import sys
 import time
@@ -39,6 +40,7 @@ from quadjax.report.scenarios import SCENARIOS, ControllerFactory, run_scenarios
 from quadjax.rollout.evaluation import EvalError, check_policy, numpy_controller
 from quadjax.runs.loading import load_policy
 from quadjax.sim.params import make_params
+from quadjax.sim.trajectories import HOLD_TIME
 
 __all__ = ["Args", "main"]
 
@@ -100,8 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--seeds must be >= 1, got {args.seeds}")
         if Path(args.out).exists() and not Path(args.out).is_dir():  # found out before the flights, not after
             raise EvalError(f"--out {args.out} is a file, not a directory")
-        if not args.duration > 5.0:
-            raise EvalError(f"--duration must be > 5 (s; rmse is taken over t >= 5 s), got {args.duration}")
+        if not (math.isfinite(args.duration) and args.duration > HOLD_TIME):
+            raise EvalError(f"--duration must be finite and > {HOLD_TIME:g} (s; rmse is taken over t >= "
+                            f"{HOLD_TIME:g} s), got {args.duration}")
         controllers = dict(_policy_factory(spec, args.vehicle_preset) for spec in args.policy)
         if len(controllers) != len(args.policy):
             raise EvalError("two --policy entries have the same name; name them NAME=PATH")

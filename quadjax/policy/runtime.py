@@ -88,6 +88,8 @@ class Policy:
             value = numbers(key)
             if value.shape != ():
                 raise PolicyFileError(f"{source}: {key!r} must be a scalar, has shape {value.shape}")
+            if kind is int and not (np.isfinite(value) and float(value).is_integer()):
+                raise PolicyFileError(f"{source}: {key!r} must be an integer, got {value.item()!r}")
             return kind(value)
 
         def positive(key: str, below: float = np.inf) -> float:

@@ -28,6 +28,7 @@ import collections
 import contextlib
 import dataclasses
 import functools
+import math
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -92,12 +93,10 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
     if failed_rotor not in (0, 1, 2, 3, 4):
         raise ValueError(f"failed_rotor must be 1..4 (or 0: no failure), got {failed_rotor!r}")
-    if not wind_level >= 0:
-        raise ValueError(f"wind_level must be >= 0 m/s, got {wind_level!r}")
+    if not (math.isfinite(wind_level) and wind_level >= 0):
+        raise ValueError(f"wind_level must be finite and >= 0 m/s, got {wind_level!r}")
     params = params or make_params("paper")
-    steps = int(round(duration_s / params.dt))
-    if steps < 1:
-        raise ValueError(f"duration_s must be at least one control step ({float(params.dt):g} s), got {duration_s!r}")
+    steps = _flight_steps(duration_s, float(params.dt))
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=(maneuver,),
                        wind_range=(wind_level, wind_level), episode_length=steps)
     if jax_policy:
@@ -105,6 +104,14 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
     flown, host = _numpy_maneuver_flight(config, params, seeds, steps)
     with host.flying(policy):
         return flown(jax.random.PRNGKey(seed))
+
+
+def _flight_steps(duration_s: float, dt: float) -> int:
+    """Control steps of a flight of `duration_s` seconds; a non-finite or sub-step duration is an error."""
+    if not (isinstance(duration_s, (int, float, np.number)) and math.isfinite(duration_s)
+            and round(duration_s / dt) >= 1):
+        raise ValueError(f"duration_s must be finite and at least one control step ({dt:g} s), got {duration_s!r}")
+    return int(round(duration_s / dt))
 
 
 @functools.lru_cache(maxsize=16)
@@ -311,7 +318,7 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
     t_start = time.perf_counter()
     base = params or make_params("paper")
     dt = float(base.dt)
-    steps = int(round(duration_s / dt))
+    steps = _flight_steps(duration_s, dt)
     record = max(0, min(record, seeds))
     n_cases = len(cases)
     config = EnvConfig(failed_rotors=(failed_rotor,) if failed_rotor else (), trajectories=("hover",),
