@@ -183,6 +183,11 @@ def test_old_flat_config_json_reads_into_the_same_nested_config(tmp_path):
     (tmp_path / "nested.json").write_text(json.dumps({"sac": {"learning_rate": 1.0}}))
     with pytest.raises(ValueError, match="unknown TrainConfig field 'sac.learning_rate'"):
         TrainConfig.load(tmp_path / "nested.json")
+    # a nested config with a group it does not know is not taken for a flat one
+    for values in ({"sac": {}, "bogus": 1}, {"bogus": {"num_envs": 8}}):
+        (tmp_path / "group.json").write_text(json.dumps(values))
+        with pytest.raises(ValueError, match=r"unknown group\(s\) \['bogus'\]; a config is nested by concern"):
+            TrainConfig.load(tmp_path / "group.json")
 
 
 def test_saved_config_round_trips_through_the_cli(tmp_path, monkeypatch):
@@ -223,9 +228,12 @@ def test_the_command_checks_its_policy_on_other_starts(tmp_path):
     assert held_out_check(run) is None
 
 
-def test_cli_reports_unknown_preset_and_bad_values(capsys):
+def test_cli_reports_unknown_preset_and_bad_values(tmp_path, capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err
+    (tmp_path / "mine.toml").write_text('[sac]\nnum_envs = "many"\n')  # checked as read, before tyro sees it
+    assert main(["--config", str(tmp_path / "mine.toml"), "--dry-run"]) == 2
+    assert f"error: --config {tmp_path / 'mine.toml'}: sac.num_envs must be an integer >= 1" in capsys.readouterr().err
     assert main(["--sac.num-envs", "0"]) == 2
     assert "error: sac.num_envs must be an integer >= 1, got 0" in capsys.readouterr().err
     for args, message in ((["--sac.num-envs", "many"], "--sac.num-envs"),

@@ -531,7 +531,10 @@ class TrainConfig:
         """The config with these fields set on the defaults: nested ({"sac": {"num_envs": 512}})
         or, from a run made before the split, flat ({"num_envs": 512}: `LEGACY_FIELDS`).
         Unknown names are an error naming the field."""
-        if any(key not in _GROUPS for key in values):
+        unknown = [key for key in values if key not in _GROUPS]
+        if unknown and (len(unknown) < len(values) or any(isinstance(values[k], Mapping) for k in unknown)):
+            raise ValueError(f"unknown group(s) {unknown}; a config is nested by concern ({', '.join(_GROUPS)})")
+        if unknown:
             return cls().with_overrides(flat_to_dotted(values))
         dotted = {}
         for group, fields in values.items():
@@ -621,7 +624,7 @@ def load_preset(name: str) -> TrainConfig:
         if not path.exists():
             raise ValueError(f"unknown preset {name!r}; available presets: {list_presets()}")
     values = tomllib.loads(path.read_text())
-    if all(key in _GROUPS for key in values):
+    if all(key in _GROUPS or isinstance(value, dict) for key, value in values.items()):  # nested (tables)
         values.setdefault("run", {}).setdefault("name", path.stem)
     else:
         values.setdefault("name", path.stem)
