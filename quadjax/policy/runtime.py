@@ -148,7 +148,10 @@ class Policy:
                    positive("u_hover", below=1.0), str(preset), metadata)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Deterministic action tanh(mean) for obs of shape (22,) or (N, 22)."""
+        """Deterministic action tanh(mean) for obs of shape (22,) or (N, 22).
+
+        A non-finite observation gives non-finite actions (nothing is raised mid-flight): the
+        caller checks its state estimate."""
         obs = np.asarray(obs, np.float32)
         if obs.shape[-1:] != (OBS_SIZE,) or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape (22,) or (N, 22), got {obs.shape}")
