@@ -11,7 +11,7 @@ import pytest
 from helpers import CHUNK, simulate
 
 from quadjax.sim import dynamics
-from quadjax.sim.params import PRESETS, QuadParams, make_params, validate_params
+from quadjax.sim.params import PRESETS, ROTORS, QuadParams, check_rotor, make_params, validate_params
 
 SPEC_TABLE = dict(mass=1.2, gravity=9.81, arm_x=0.16, arm_y=0.16, motor_height=0.05,
                   inertia=(0.0123, 0.0123, 0.0123), rotor_inertia=2.7e-5, k_thrust=1.076e-5,
@@ -126,3 +126,21 @@ def test_validate_params_accepts_a_stacked_batch():
     bad = _stack([make_params(), make_params().replace(mass=-1.0)])
     with pytest.raises(ValueError, match="mass"):
         validate_params(bad)
+
+
+def test_check_rotor_takes_the_spec_rotor_numbers_and_names_what_else_it_takes():
+    for rotor in ROTORS:
+        check_rotor(rotor, "failed_rotor")
+    check_rotor(np.int64(3), "failed_rotor")
+    for bad in (0, 5, -1, True, None, "1", 2.5):
+        with pytest.raises(ValueError, match=r"^failed_rotor must be 1\.\.4, got "):
+            check_rotor(bad, "failed_rotor")
+    check_rotor(0, "--failed-rotor", or_else=(0, "no failure"))
+    with pytest.raises(ValueError, match=r"^--failed-rotor must be 1\.\.4 \(or 0: no failure\), got 7$"):
+        check_rotor(7, "--failed-rotor", or_else=(0, "no failure"))
+    with pytest.raises(ValueError, match=r"got False"):  # False == 0, and is no rotor number either
+        check_rotor(False, "x", or_else=(0, "no failure"))
+    check_rotor(None, "Case.failed_rotor", or_else=(None, "the run's"))
+    with pytest.raises(ValueError, match=r"got 0"):
+        check_rotor(0, "Case.failed_rotor", or_else=(None, "the run's"))
+    assert tuple(ROTORS) == (1, 2, 3, 4)

@@ -71,7 +71,7 @@ import numpy as np
 from flax import struct
 
 from quadjax.sim import dynamics
-from quadjax.sim.params import QuadParams, make_params
+from quadjax.sim.params import QuadParams, check_rotor, make_params
 
 __all__ = ["Equilibrium", "solve_equilibrium", "relaxed_hover_pwm", "BaselineConfig", "BaselineController",
            "RelaxedHoverState", "make_baseline", "linearize", "dlqr", "two_rotor_design_vehicle",
@@ -163,8 +163,7 @@ def solve_equilibrium(params: QuadParams | None = None, failed_rotor: int = 1, o
     operating points of the spin-up, where the yaw is still accelerating).
     Raises RuntimeError if it does not converge or a rotor would exceed w_max."""
     params = params or make_params("paper")
-    if failed_rotor not in (1, 2, 3, 4):
-        raise ValueError(f"failed_rotor must be 1..4, got {failed_rotor!r}")
+    check_rotor(failed_rotor, "failed_rotor")
     if opposite_ratio < 0:
         raise ValueError(f"opposite_ratio must be >= 0, got {opposite_ratio}")
     n1, opp, n2 = _rotor_roles(failed_rotor)
@@ -374,8 +373,7 @@ class BaselineController:
         self.params = params or make_params("paper")
         self.config = config or BaselineConfig()
         cfg, p = self.config, self.params
-        if cfg.failed_rotor not in (1, 2, 3, 4):
-            raise ValueError(f"BaselineConfig.failed_rotor must be 1..4, got {cfg.failed_rotor!r}")
+        check_rotor(cfg.failed_rotor, "BaselineConfig.failed_rotor")
         if not (np.isfinite(cfg.two_rotor_below) and cfg.two_rotor_below >= 0):
             raise ValueError(f"BaselineConfig.two_rotor_below must be >= 0 rad/s, got {cfg.two_rotor_below}")
         self.equilibrium = solve_equilibrium(p, cfg.failed_rotor, cfg.opposite_ratio)

@@ -35,7 +35,7 @@ from quadjax.report.suite import run_suite, write_videos
 from quadjax.report.tables import readme_text, summary_table, update_readme, write_report
 from quadjax.rollout.evaluation import EvalError
 from quadjax.runs.loading import load_policy
-from quadjax.sim.params import PRESETS
+from quadjax.sim.params import PRESETS, check_rotor
 from quadjax.sim.trajectories import HOLD_TIME, MANEUVERS
 
 __all__ = ["Args", "main"]
@@ -104,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             raise EvalError(f"--duration must be finite and > 0 (s), got {args.duration}")
         if not (math.isfinite(args.wind) and args.wind >= 0):
             raise EvalError(f"--wind must be finite and >= 0 (m/s), got {args.wind}")
-        if args.failed_rotor not in (1, 2, 3, 4):
-            raise EvalError(f"--failed-rotor must be 1..4, got {args.failed_rotor}")
+        check_rotor(args.failed_rotor, "--failed-rotor")
         if args.vehicle_preset not in PRESETS:
             raise EvalError(f"unknown vehicle preset {args.vehicle_preset!r}; choose from {', '.join(sorted(PRESETS))}")
         video_case = args.video_case or ("saddle" if "saddle" in maneuvers else maneuvers[0])

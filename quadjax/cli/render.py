@@ -38,7 +38,7 @@ from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.render import RenderUnavailable, VideoConfig, render_rollout, simulate
 from quadjax.rollout.evaluation import EvalError
 from quadjax.runs.loading import load_policy
-from quadjax.sim.params import PRESETS
+from quadjax.sim.params import PRESETS, check_rotor
 from quadjax.sim.trajectories import MANEUVERS
 
 __all__ = ["Args", "main"]
@@ -91,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.vehicle_preset not in PRESETS:
             raise ValueError(f"unknown vehicle preset {args.vehicle_preset!r}; "
                              f"choose from {', '.join(sorted(PRESETS))}")
-        if args.failed_rotor not in (0, 1, 2, 3, 4):
-            raise ValueError(f"--failed-rotor must be 1..4 (or 0: no failure), got {args.failed_rotor}")
+        check_rotor(args.failed_rotor, "--failed-rotor", or_else=(0, "no failure"))
         if args.duration is not None and not args.duration > 0:
             raise ValueError(f"--duration must be > 0 (s), got {args.duration}")
         if Path(args.out).suffix.lower() not in (".gif", ".mp4"):

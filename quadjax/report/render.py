@@ -49,7 +49,7 @@ from quadjax.baseline import BaselineConfig, BaselineController
 from quadjax.report.mjcf import _chase_camera_axes, model_xml
 from quadjax.rollout.engine import Rollout
 from quadjax.rollout.evaluation import Case, numpy_controller, run_cases
-from quadjax.sim.params import make_params
+from quadjax.sim.params import ROTORS, make_params
 
 # MuJoCo, Pillow and imageio-ffmpeg are imported inside the functions that use them: MuJoCo reads
 # MUJOCO_GL when it is first imported and fails on a bad value (`_import_mujoco` turns that into
@@ -288,7 +288,7 @@ def _model(overview_points: np.ndarray, failed_rotor: int, params: Any = None):
 
     xml = model_xml(params).replace("  </worldbody>", _overview_camera_xml(overview_points) + "  </worldbody>")
     model = mujoco.MjModel.from_xml_string(xml)
-    if failed_rotor in (1, 2, 3, 4):
+    if failed_rotor in ROTORS:
         gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"rotor{failed_rotor}")
         model.geom_rgba[gid] = FAILED_ROTOR_RGBA
     return model

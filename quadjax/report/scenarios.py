@@ -29,14 +29,13 @@ import numpy as np
 
 from quadjax.report.tables import _jsonable, fmt
 from quadjax.rollout.evaluation import Case, run_cases
-from quadjax.sim.params import make_params
+from quadjax.sim.params import ROTORS, make_params
 from quadjax.sim.randomization import param_corners
 from quadjax.sim.trajectories import MANEUVERS
 from quadjax.utils import machine_description
 
 __all__ = ["SCENARIOS", "scenario_cases", "run_scenarios", "robust_targets", "write_scenario_report"]
 
-ROTORS = (1, 2, 3, 4)
 WIND_LEVELS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
 _CORNER_FIELDS = {"mass": "mass_scale", "inertia": "inertia_scale", "k_thrust": "k_thrust_scale",
                   "k_torque": "k_torque_scale", "motor_tau": "motor_tau_scale", "k_yaw": "k_yaw_scale"}

@@ -53,7 +53,7 @@ from quadjax.rollout.engine import (
     rollout_program,
     vehicle_metrics,
 )
-from quadjax.sim.params import QuadParams, make_params
+from quadjax.sim.params import QuadParams, check_rotor, make_params
 from quadjax.sim.randomization import PARAM_TAGS, SPEC_START, UPSET_START, scale_params
 from quadjax.sim.trajectories import HOLD_TIME, MANEUVERS, ends_on_the_ground, maneuver_end_time
 from quadjax.task.env import EnvConfig, QuadrotorEnv
@@ -91,8 +91,7 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
                         + (": load a file with Policy.load(path)" if isinstance(policy, (str, Path)) else ""))
     if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
-    if failed_rotor not in (0, 1, 2, 3, 4):
-        raise ValueError(f"failed_rotor must be 1..4 (or 0: no failure), got {failed_rotor!r}")
+    check_rotor(failed_rotor, "failed_rotor", or_else=(0, "no failure"))
     if not (math.isfinite(wind_level) and wind_level >= 0):
         raise ValueError(f"wind_level must be finite and >= 0 m/s, got {wind_level!r}")
     params = params or make_params("paper")
@@ -250,8 +249,7 @@ class Case:
         for name, _, _ in _SCALES:
             if not getattr(self, name) > 0:
                 raise ValueError(f"Case.{name} must be > 0, got {getattr(self, name)}")
-        if self.failed_rotor is not None and self.failed_rotor not in (1, 2, 3, 4):
-            raise ValueError(f"Case.failed_rotor must be 1..4 or None, got {self.failed_rotor!r}")
+        check_rotor(self.failed_rotor, "Case.failed_rotor", or_else=(None, "the run's failed_rotor"))
         if self.start not in STARTS:
             raise ValueError(f"Case.start must be one of {sorted(STARTS)}, got {self.start!r}")
 

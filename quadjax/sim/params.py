@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-__all__ = ["QuadParams", "PRESETS", "make_params", "validate_params"]
+__all__ = ["QuadParams", "PRESETS", "ROTORS", "check_rotor", "make_params", "validate_params"]
 
 
 @struct.dataclass
@@ -97,6 +97,25 @@ _NON_NEGATIVE = ("motor_height", "w_min", "drag", "k_yaw")
 def _is_concrete(x: Any) -> bool:
     """False for JAX tracers (values inside jit/vmap cannot be checked)."""
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
+
+
+ROTORS = (1, 2, 3, 4)
+"""The rotor numbers of SPEC section 2 (the table of positions and spin directions)."""
+
+
+def check_rotor(value: Any, name: str, *, or_else: tuple[Any, str] | None = None) -> None:
+    """Raise ValueError("NAME must be 1..4, got VALUE") unless `value` is a SPEC rotor number;
+    `or_else = (value, meaning)` also accepts that value (0 or None, say, for no failure)."""
+    if isinstance(value, bool):  # True == 1 in Python, and is no rotor number
+        ok = False
+    elif or_else is not None and (value is None if or_else[0] is None else value == or_else[0]):
+        ok = True
+    else:
+        ok = value is not None and value in ROTORS
+    if ok:
+        return
+    also = f" (or {or_else[0]!r}: {or_else[1]})" if or_else else ""
+    raise ValueError(f"{name} must be 1..4{also}, got {value!r}")
 
 
 def validate_params(params: QuadParams) -> QuadParams:

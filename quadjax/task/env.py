@@ -67,7 +67,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from quadjax.sim import dynamics, trajectories
-from quadjax.sim.params import QuadParams, make_params, validate_params
+from quadjax.sim.params import QuadParams, check_rotor, make_params, validate_params
 from quadjax.sim.randomization import StartDistribution
 from quadjax.task._brax import Env, State
 
@@ -140,8 +140,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         for r in self.failed_rotors:
-            if r not in (1, 2, 3, 4):
-                raise ValueError(f"EnvConfig.failed_rotors holds {r!r}; rotors are numbered 1..4")
+            check_rotor(r, "each of EnvConfig.failed_rotors")
         if len(set(self.failed_rotors)) != len(self.failed_rotors):
             raise ValueError(f"EnvConfig.failed_rotors has repeats: {self.failed_rotors}")
         if not self.trajectories:
