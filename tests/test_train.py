@@ -228,6 +228,20 @@ def test_the_command_checks_its_policy_on_other_starts(tmp_path):
     assert held_out_check(run) is None
 
 
+def test_the_command_says_which_refinement_iterate_the_refined_policy_is(tmp_path):
+    """A refined_policy.npz may hold the refinement's starting policy (it passed the first evaluation):
+    the command's closing lines say so rather than call it refined without a word."""
+    from quadjax.cli.train import refined_note
+
+    assert refined_note(Path("policies/paper_hover.npz")) == " (iteration 1400)"
+    arrays = dict(np.load("policies/paper_hover.npz"))
+    arrays["meta_refine_iterations"] = np.asarray(0)
+    np.savez(tmp_path / "refined_policy.npz", **arrays)
+    assert refined_note(tmp_path / "refined_policy.npz").startswith(" (iteration 0: the policy the refinement started")
+    (tmp_path / "bad.npz").write_bytes(b"not a policy")
+    assert refined_note(tmp_path / "bad.npz") == ""
+
+
 def test_cli_reports_unknown_preset_and_bad_values(tmp_path, capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err

@@ -111,6 +111,19 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
     return load_preset(args.preset or DEFAULT_PRESET)
 
 
+def refined_note(path: Path) -> str:
+    """Which refinement iterate a refined_policy.npz holds: iteration 0 is the policy the refinement
+    started from (it passed the refinement's first evaluation, or no iterate flew better)."""
+    try:
+        iteration = int(Policy.load(path).metadata.get("meta_refine_iterations", -1))
+    except ValueError:  # PolicyFileError: the file speaks for itself when it is flown
+        return ""
+    if iteration == 0:
+        return (" (iteration 0: the policy the refinement started from; it passed the refinement's first "
+                "evaluation, or no iterate flew better)")
+    return f" (iteration {iteration})" if iteration > 0 else ""
+
+
 def start_name(args: argparse.Namespace) -> str:
     """What `load_start` reads, in words (`--help` names it: its defaults are its values)."""
     if args.resume:
@@ -213,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     if (run_dir / "best_policy.npz").exists():
         print(f"best evaluated policy: {run_dir / 'best_policy.npz'}")
     if (run_dir / "refined_policy.npz").exists():
-        print(f"refined policy: {run_dir / 'refined_policy.npz'}")
+        print(f"refined policy: {run_dir / 'refined_policy.npz'}{refined_note(run_dir / 'refined_policy.npz')}")
     print(summary(run_dir))
     if args.check:
         report = held_out_check(run_dir)
