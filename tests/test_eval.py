@@ -172,6 +172,8 @@ def test_run_maneuver_names_bad_arguments():
     for duration in (0.001, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="duration_s must be finite and at least one control step"):
             run_cases(numpy_controller(policy), [Case("hover")], seeds=1, duration_s=duration)
+    with pytest.raises(ValueError, match=r"failed_rotor must be 1\.\.4 \(or 0: no failure\), got 5"):
+        run_cases(numpy_controller(policy), [Case("hover")], seeds=1, failed_rotor=5)
     with pytest.raises(TypeError, match="Policy.load"):
         run_maneuver(str(SHIPPED), "hover")
 

@@ -112,12 +112,12 @@ def main(argv: list[str] | None = None) -> int:
         config = parse_config(config, rest, PROG, describe(parser, __doc__.split("\n\n")[0], shown), GROUPS,
                               only=FIELDS)
         # A config's refine.iterations = 0 (SAC only) means 600 here, unless this command line set it.
-        flag = "--iterations" if args.iterations is not None else "--refine.iterations"
-        given = args.iterations is not None or any(a.split("=")[0] == flag for a in rest)
         if args.iterations is not None:
-            iterations = args.iterations
+            flag, iterations = "--iterations", args.iterations
+        elif any(a.split("=")[0] == "--refine.iterations" for a in rest):
+            flag, iterations = "--refine.iterations", config.refine.iterations
         else:
-            iterations = config.refine.iterations if given else (config.refine.iterations or 600)
+            flag, iterations = "--refine.iterations", config.refine.iterations or 600
         if iterations < 1:
             raise ValueError(f"{flag} must be >= 1, got {iterations}")
         config = config.replace(**{"refine.iterations": iterations}).validate()

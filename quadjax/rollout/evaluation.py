@@ -313,6 +313,7 @@ def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, du
         raise ValueError("run_cases needs at least one Case")
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
+    check_rotor(failed_rotor, "failed_rotor", or_else=(0, "no failure"))
     t_start = time.perf_counter()
     base = params or make_params("paper")
     dt = float(base.dt)
