@@ -648,7 +648,7 @@ def _report(args, results: list[dict], tp: dict | None, load0, load1, seconds: f
                   "(`TrainConfig.task`)."]
     if tp:
         lines += ["", "### Environment throughput, one vehicle (control steps of 0.01 s per second)", "",
-                  "| simulator | N = 1 | " + " | ".join(f"N = {n:,}" for n in args.sizes[1:]) + " |",
+                  "| simulator | " + " | ".join(f"N = {n:,}" for n in args.sizes) + " |",
                   "|---|" + "---|" * len(args.sizes) + ""]
         rest = len(args.sizes) - 1
 

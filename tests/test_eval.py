@@ -169,7 +169,9 @@ def test_run_maneuver_names_bad_arguments():
                             (dict(duration_s=float("inf")), "duration_s must be finite")):
         with pytest.raises(ValueError, match=message):
             run_maneuver(policy, "hover", **kwargs)
-    for duration in (0.001, float("inf"), float("nan")):
+    # a 0-d array is a number: 0.05 s, the start and 5 steps
+    assert run_maneuver(policy, "hover", 1, duration_s=np.asarray(0.05)).pwm.shape[0] == 6
+    for duration in (0.001, float("inf"), float("nan"), "10"):
         with pytest.raises(ValueError, match="duration_s must be finite and at least one control step"):
             run_cases(numpy_controller(policy), [Case("hover")], seeds=1, duration_s=duration)
     with pytest.raises(ValueError, match=r"failed_rotor must be 1\.\.4 \(or 0: no failure\), got 5"):

@@ -132,14 +132,15 @@ def test_check_rotor_takes_the_spec_rotor_numbers_and_names_what_else_it_takes()
     for rotor in ROTORS:
         check_rotor(rotor, "failed_rotor")
     check_rotor(np.int64(3), "failed_rotor")
-    for bad in (0, 5, -1, True, None, "1", 2.5):
+    for bad in (0, 5, -1, True, np.bool_(True), None, "1", 2.5):
         with pytest.raises(ValueError, match=r"^failed_rotor must be 1\.\.4, got "):
             check_rotor(bad, "failed_rotor")
     check_rotor(0, "--failed-rotor", or_else=(0, "no failure"))
     with pytest.raises(ValueError, match=r"^--failed-rotor must be 1\.\.4 \(or 0: no failure\), got 7$"):
         check_rotor(7, "--failed-rotor", or_else=(0, "no failure"))
-    with pytest.raises(ValueError, match=r"got False"):  # False == 0, and is no rotor number either
-        check_rotor(False, "x", or_else=(0, "no failure"))
+    for false in (False, np.False_):  # False == 0, and is no rotor number either
+        with pytest.raises(ValueError, match=r"got (np\.)?False"):
+            check_rotor(false, "x", or_else=(0, "no failure"))
     check_rotor(None, "Case.failed_rotor", or_else=(None, "the run's"))
     with pytest.raises(ValueError, match=r"got 0"):
         check_rotor(0, "Case.failed_rotor", or_else=(None, "the run's"))

@@ -64,11 +64,11 @@ def test_trainer_plumbing(peers, name, tmp_path):
 
 
 def test_throughput_and_report(peers):
-    tp = peers.throughput((2,), 0.02, mjx=False, scan_steps=40)  # plumbing: one batch size, short scans
+    tp = peers.throughput((1,), 0.02, mjx=False, scan_steps=40)  # plumbing: one batch size, short scans
     tp["substeps"] = 2
     for key in ("numpy", "mujoco", "gym"):
         assert tp[key] > 0 and math.isfinite(tp[key]), key
-    assert set(tp["quadjax"]) == set(tp["gym_vector"]) == {2}
+    assert set(tp["quadjax"]) == set(tp["gym_vector"]) == {1}
     assert "skipped" in tp["mjx_error"]
     fake = dict(trainer="quadjax", returncode=0, checks=[dict(train_s=10.0, env_steps=100, updates=10, check_s=1.0,
                                                               crashes=0, rmse_mean=0.05, rmse_worst=0.08,
@@ -78,6 +78,12 @@ def test_throughput_and_report(peers):
     slow = {**fake, "trainer": "sb3", "passed": None, "final": dict(env_steps_s=1.0, updates_s=0.5),
             "checks": [{**fake["checks"][0], "passed": False, "rmse_worst": 0.5}]}
     slow["best"] = slow["checks"][0]
-    text = peers._report(_args(budget_minutes=1.0, sizes=(2,)), [fake, slow], tp, (0.0,), (0.0,), 1.0)
+    text = peers._report(_args(budget_minutes=1.0, sizes=(1,)), [fake, slow], tp, (0.0,), (0.0,), 1.0)
+    assert "| simulator | N = 1 |\n|---|---|\n" in text
+    # the table's batch columns, from the measured single-vehicle figures and made-up batch ones
+    batched = {**tp, "quadjax": {1: tp["quadjax"][1], 4: 4 * tp["quadjax"][1]},
+               "gym_vector": {1: tp["gym_vector"][1], 4: 2 * tp["gym_vector"][1]}}
+    wide = peers._report(_args(budget_minutes=1.0, sizes=(1, 4)), [fake], batched, (0.0,), (0.0,), 1.0)
+    assert "| simulator | N = 1 | N = 4 |\n|---|---|---|\n" in wide and "quadjax at N = 4 over" in wide
     assert "**10**" in text and "not within 1 min" in text and "MuJoCo `mj_step`" in text
     assert "SB3 at least 6.0x (target 50x: undetermined)" in text

@@ -188,6 +188,9 @@ def test_old_flat_config_json_reads_into_the_same_nested_config(tmp_path):
         (tmp_path / "group.json").write_text(json.dumps(values))
         with pytest.raises(ValueError, match=r"unknown group\(s\) \['bogus'\]; a config is nested by concern"):
             TrainConfig.load(tmp_path / "group.json")
+    (tmp_path / "mixed.json").write_text(json.dumps({"sac": {}, "num_envs": 8}))
+    with pytest.raises(ValueError, match=r"old flat names among the groups: \{'num_envs': 'sac.num_envs'\}"):
+        TrainConfig.load(tmp_path / "mixed.json")
 
 
 def test_saved_config_round_trips_through_the_cli(tmp_path, monkeypatch):
@@ -245,9 +248,14 @@ def test_the_command_says_which_refinement_iterate_the_refined_policy_is(tmp_pat
 def test_cli_reports_unknown_preset_and_bad_values(tmp_path, capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err
-    (tmp_path / "mine.toml").write_text('[sac]\nnum_envs = "many"\n')  # checked as read, before tyro sees it
+    (tmp_path / "mine.toml").write_text('[sac]\nnum_envs = "many"\n')
     assert main(["--config", str(tmp_path / "mine.toml"), "--dry-run"]) == 2
-    assert f"error: --config {tmp_path / 'mine.toml'}: sac.num_envs must be an integer >= 1" in capsys.readouterr().err
+    assert "error: sac.num_envs must be an integer >= 1, got 'many'" in capsys.readouterr().err
+    # a file is checked with the command line's overrides on it: they may mend a rule across its fields
+    (tmp_path / "long.toml").write_text("[sac]\ngamma = 0.999\n")
+    assert main(["--config", str(tmp_path / "long.toml"), "--dry-run"]) == 2
+    assert "task.crash_penalty_steps must be >= " in capsys.readouterr().err
+    assert main(["--config", str(tmp_path / "long.toml"), "--task.crash-penalty-steps", "1000", "--dry-run"]) == 0
     assert main(["--sac.num-envs", "0"]) == 2
     assert "error: sac.num_envs must be an integer >= 1, got 0" in capsys.readouterr().err
     for args, message in ((["--sac.num-envs", "many"], "--sac.num-envs"),

@@ -533,7 +533,9 @@ class TrainConfig:
         Unknown names are an error naming the field."""
         unknown = [key for key in values if key not in _GROUPS]
         if unknown and (len(unknown) < len(values) or any(isinstance(values[k], Mapping) for k in unknown)):
-            raise ValueError(f"unknown group(s) {unknown}; a config is nested by concern ({', '.join(_GROUPS)})")
+            flat = {k: LEGACY_FIELDS[k] for k in unknown if k in LEGACY_FIELDS and not isinstance(values[k], Mapping)}
+            hint = f" (old flat names among the groups: {flat})" if flat else ""
+            raise ValueError(f"unknown group(s) {unknown}{hint}; a config is nested by concern ({', '.join(_GROUPS)})")
         if unknown:
             return cls().with_overrides(flat_to_dotted(values))
         dotted = {}

@@ -103,11 +103,7 @@ def load_start(args: argparse.Namespace) -> TrainConfig:
         path = Path(args.config)
         if not path.is_file():
             raise ValueError(f"--config: no file {path}")
-        config = load_preset(str(path)) if path.suffix == ".toml" else TrainConfig.load(path)
-        try:  # its values are checked as it is read, before they become the command line's defaults
-            return config.validate()
-        except ValueError as err:
-            raise ValueError(f"--config {path}: {err}") from None
+        return load_preset(str(path)) if path.suffix == ".toml" else TrainConfig.load(path)
     return load_preset(args.preset or DEFAULT_PRESET)
 
 

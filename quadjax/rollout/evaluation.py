@@ -107,10 +107,13 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
 
 def _flight_steps(duration_s: float, dt: float) -> int:
     """Control steps of a flight of `duration_s` seconds; a non-finite or sub-step duration is an error."""
-    if not (isinstance(duration_s, (int, float, np.number)) and math.isfinite(duration_s)
-            and round(duration_s / dt) >= 1):
+    try:  # a number or a 0-d array; a string is no duration
+        seconds = math.nan if isinstance(duration_s, (str, bytes)) else float(duration_s)
+    except (TypeError, ValueError):
+        seconds = math.nan
+    if not (math.isfinite(seconds) and round(seconds / dt) >= 1):
         raise ValueError(f"duration_s must be finite and at least one control step ({dt:g} s), got {duration_s!r}")
-    return int(round(duration_s / dt))
+    return int(round(seconds / dt))
 
 
 @functools.lru_cache(maxsize=16)

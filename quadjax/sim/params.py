@@ -106,13 +106,8 @@ ROTORS = (1, 2, 3, 4)
 def check_rotor(value: Any, name: str, *, or_else: tuple[Any, str] | None = None) -> None:
     """Raise ValueError("NAME must be 1..4, got VALUE") unless `value` is a SPEC rotor number;
     `or_else = (value, meaning)` also accepts that value (0 or None, say, for no failure)."""
-    if isinstance(value, bool):  # True == 1 in Python, and is no rotor number
-        ok = False
-    elif or_else is not None and (value is None if or_else[0] is None else value == or_else[0]):
-        ok = True
-    else:
-        ok = value is not None and value in ROTORS
-    if ok:
+    allowed = ROTORS if or_else is None else (*ROTORS, or_else[0])
+    if not isinstance(value, (bool, np.bool_)) and value in allowed:  # True == 1, and is no rotor number
         return
     also = f" (or {or_else[0]!r}: {or_else[1]})" if or_else else ""
     raise ValueError(f"{name} must be 1..4{also}, got {value!r}")
