@@ -185,6 +185,7 @@ def test_eval_video(tmp_path, monkeypatch, capsys):
     assert main(EVAL_TINY + ["--out", str(tmp_path / "nogl")]) == 0
     captured = capsys.readouterr()
     assert "warning: no video:" in captured.err and "OpenGL" in captured.err
+    assert "note: the flights end at 0.6 s, before the metric window opens at 5 s" in captured.err
     assert (tmp_path / "nogl" / "report.md").is_file() and (tmp_path / "nogl" / "summary.json").is_file()
     assert not list((tmp_path / "nogl").glob("*.gif"))
 
