@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -249,7 +250,11 @@ def test_cli_reports_unknown_preset_and_bad_values(tmp_path, capsys):
     assert main(["--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err
     (tmp_path / "mine.toml").write_text('[sac]\nnum_envs = "many"\n')
-    assert main(["--config", str(tmp_path / "mine.toml"), "--dry-run"]) == 2
+    with warnings.catch_warnings(record=True) as caught:  # the error names the field; no tyro warning before it
+        warnings.simplefilter("always")
+        assert main(["--config", str(tmp_path / "mine.toml"), "--dry-run"]) == 2
+        assert main(["--config", str(tmp_path / "mine.toml"), "--sac.num-envs", "8", "--dry-run"]) == 0
+    assert not [w for w in caught if "tyro" in w.filename], [str(w.message) for w in caught]
     assert "error: sac.num_envs must be an integer >= 1, got 'many'" in capsys.readouterr().err
     # a file is checked with the command line's overrides on it: they may mend a rule across its fields
     (tmp_path / "long.toml").write_text("[sac]\ngamma = 0.999\n")

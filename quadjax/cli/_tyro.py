@@ -12,6 +12,7 @@ import dataclasses
 import inspect
 import re
 import typing
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, TypeVar
 
@@ -54,9 +55,18 @@ def description(doc: str) -> str:
     return "\n\n".join(out)
 
 
+def _cli(args_type: type[T], **kwargs: Any) -> T:
+    """`tyro.cli` without its warning that a default's type is not the field's: a config file's
+    `num_envs = "many"` reaches tyro as a default, and `validate` names the field and the rule
+    after parsing (an override on the command line may replace the value first)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"The field .* is annotated with type", category=UserWarning)
+        return tyro.cli(args_type, **kwargs)
+
+
 def parse(args_type: type[T], argv: Sequence[str] | None, prog: str, doc: str | None) -> T:
     """`tyro.cli(args_type, args=argv, prog=prog, description=...)` with `doc` as the description."""
-    return tyro.cli(args_type, args=argv, prog=prog, description=description(doc or ""))
+    return _cli(args_type, args=argv, prog=prog, description=description(doc or ""))
 
 
 def describe(parser: argparse.ArgumentParser, summary: str, start: str) -> str:
@@ -78,7 +88,7 @@ def parse_config(default: TrainConfig, rest: list[str], prog: str, description: 
     cannot read ends the command with status 2 (tyro's own message); a value that fails
     `validate` raises ValueError naming the field."""
     if groups is None:
-        config = tyro.cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
+        config = _cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
         return config.validate(num_processes=num_processes)
     return parse_options(default, rest, prog, description, groups, only=only)[0]
 
@@ -113,7 +123,7 @@ def parse_options(default: TrainConfig, rest: list[str], prog: str, description:
     options = dataclasses.make_dataclass(
         "Options", [(name, type(value), dataclasses.field(default=value)) for name, value in values.items()],
         frozen=True)
-    parsed = tyro.cli(options, default=options(**values), args=rest, prog=prog, description=description)
+    parsed = _cli(options, default=options(**values), args=rest, prog=prog, description=description)
     chosen = {group: getattr(parsed, group) for group in groups}
     chosen.update({group: dataclasses.replace(getattr(default, group), **{name: getattr(chosen[group], name)
                                                                           for name in names})
