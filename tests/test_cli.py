@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+import quadjax
 from quadjax.cli import COMMANDS, main
 
 
@@ -26,6 +27,9 @@ def test_no_command_or_an_unknown_one_is_an_error_that_lists_the_commands(capsys
     err = capsys.readouterr().err
     assert "unknown command 'trian'" in err and all(name in err for name in COMMANDS)
     assert main(["--help"]) == 0
+    capsys.readouterr()
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"quadjax {quadjax.__version__}\n"
 
 
 def test_field_help_is_one_paragraph_not_the_source_lines():
@@ -50,10 +54,21 @@ def test_field_help_is_one_paragraph_not_the_source_lines():
     assert _attribute_docstrings(Listed)["x"] == "First line of a help text that goes on.\n\n- an item\n- another item"
 
 
+def test_the_vehicle_preset_is_one_flag_in_every_command(capsys):
+    """`--vehicle.preset` (the training config's `vehicle.preset`) in the commands that fly a vehicle."""
+    for command in ("train", "refine", "distill", "eval", "render", "scenarios"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        out = capsys.readouterr().out
+        assert re.search(r"^[\W]*--vehicle\.preset\b", out, re.MULTILINE), command
+        assert "--vehicle-preset" not in out, command
+
+
 @pytest.mark.parametrize("command, shown, hidden", [
     ("refine", ("--run.seed", "--task.wind-range", "--vehicle.preset", "--refine.lr", "--eval.envs",
                 "--eval.stop-on-pass", "the paper_hover preset's values"),
-     ("--sac.", "--run.total-steps", "--run.tensorboard", "--run.cpu-devices", "--eval.every")),
+     ("--sac.", "--run.total-steps", "--run.tensorboard", "--run.cpu-devices", "--eval.every", "--run.num-seeds",
+      "--run.population-split")),
     ("distill", ("--distill.lr", "--task.wind-range", "--vehicle.preset", "--eval.envs", "--eval.seconds",
                  "the any_rotor_hover preset's values"),
      ("--sac.", "--refine.", "--run.", "--eval.every", "--eval.stop-on-pass", "--eval.pass-rmse")),

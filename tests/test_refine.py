@@ -292,6 +292,25 @@ def test_refine_cli_names_bad_inputs(tmp_path, capsys):
     assert exit_info.value.code == 2 and "--refine.lr" in capsys.readouterr().err
 
 
+def test_refine_cli_says_how_many_steps_it_makes(tmp_path, capsys, monkeypatch):
+    """A refinement runs whole chunks (refine.chunk steps per jitted call): the command says how many
+    steps it makes, and that it rounded the asked-for number up (the refinement itself is left out)."""
+    made = []
+
+    def refine_run(trainer, out, actor, progress, metadata):
+        made.append((trainer.config.refine.iterations, trainer.config.refine.chunk))
+        return out / "refined_policy.npz"
+
+    monkeypatch.setattr("quadjax.cli.refine.refine_run", refine_run)
+    policy = str(ROOT / "policies" / "paper_hover.npz")
+    assert main(["--policy", policy, "--iterations", "30", "--refine.chunk", "25", "--out", str(tmp_path)]) == 0
+    assert "for 50 steps (--iterations 30 rounded up to whole --refine.chunk 25)" in capsys.readouterr().out
+    assert main(["--policy", policy, "--refine.iterations", "50", "--refine.chunk", "25", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "for 50 steps (" in out and "rounded" not in out
+    assert made == [(30, 25), (50, 25)]
+
+
 def test_refine_help_shows_the_presets_values(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--preset", "tracking", "--help"])

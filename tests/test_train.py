@@ -278,6 +278,12 @@ def test_cli_reports_unknown_preset_and_bad_values(tmp_path, capsys):
 def test_cli_reports_a_bad_warm_start_or_resume(tmp_path, capsys):
     assert main(["--run.init-from", str(tmp_path / "nowhere"), *TINY_ARGS]) == 2
     assert "no checkpoint at" in capsys.readouterr().err
+    # a dry run makes the checks the run would make before it starts: the warm start's file, the devices
+    assert main(["--run.init-from", str(tmp_path / "nowhere"), "--run.num-seeds", "1", "--dry-run"]) == 2
+    assert f"run.init_from: no checkpoint at {tmp_path / 'nowhere'}" in capsys.readouterr().err
+    assert main(["--run.num-seeds", "3", "--run.cpu-devices", "2", "--dry-run"]) == 2
+    assert "run.num_seeds must be a multiple of the 2 devices" in capsys.readouterr().err
+    assert main(["--run.num-seeds", "4", "--run.cpu-devices", "2", "--dry-run"]) == 0
     run = tmp_path / "run"
     run.mkdir()
     tiny_config().save(run / "config.json")

@@ -316,8 +316,8 @@ class RefineConfig:
     """Refinement through the differentiable simulator after SAC (`quadjax.agents.refine`)."""
 
     iterations: int = 0
-    """Gradient steps of the refinement after SAC (0: none). Starts from the best
-    evaluated actor and writes refined_policy.npz (the best of its evaluations)."""
+    """Gradient steps of the refinement after SAC (0: none), rounded up to whole `chunk`s. Starts
+    from the best evaluated actor and writes refined_policy.npz (the best of its evaluations)."""
     envs: int = 128
     """Vehicles flown in parallel per refinement step."""
     horizon: int = 100

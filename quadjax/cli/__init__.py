@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+import quadjax
+
 __all__ = ["COMMANDS", "main"]
 
 COMMANDS = {
@@ -26,8 +28,8 @@ COMMANDS = {
 def _usage() -> str:
     width = max(map(len, COMMANDS))
     lines = [f"  {name:<{width}}  {text}" for name, text in COMMANDS.items()]
-    return ("usage: quadjax COMMAND [ARGS...]   (or python -m quadjax COMMAND ...)\n\ncommands:\n"
-            + "\n".join(lines) + "\n\n`quadjax COMMAND --help` lists a command's options.")
+    return ("usage: quadjax COMMAND [ARGS...]   (or python -m quadjax COMMAND ...; quadjax --version)\n\n"
+            "commands:\n" + "\n".join(lines) + "\n\n`quadjax COMMAND --help` lists a command's options.")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        print(f"quadjax {quadjax.__version__}")
+        return 0
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
         print(f"error: unknown command {command!r}; choose from {', '.join(COMMANDS)}\n\n{_usage()}", file=sys.stderr)

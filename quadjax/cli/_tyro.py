@@ -21,9 +21,13 @@ import tyro._docstrings
 
 from quadjax.agents.config import TrainConfig
 
-__all__ = ["description", "parse", "describe", "parse_config", "parse_options"]
+__all__ = ["description", "parse", "describe", "parse_config", "parse_options", "VehiclePreset"]
 
 T = TypeVar("T")
+
+VehiclePreset = Annotated[str, tyro.conf.arg(name="vehicle.preset")]
+"""A command's vehicle preset (quadjax.sim.params.PRESETS), read as `--vehicle.preset`: the flag of
+the training config's `vehicle.preset`, so that one name means it in every command."""
 
 
 _TYRO_PARSE = getattr(tyro._docstrings, "parse_docstring_from_object", None)
@@ -104,7 +108,7 @@ def _fields_of(value: Any, names: Sequence[str]) -> Any:
     part = dataclasses.make_dataclass(
         cls.__name__, [(name, Annotated[hints[name], tyro.conf.arg(help=helps.get(name))],
                         dataclasses.field(default=getattr(value, name))) for name in names], frozen=True)
-    part.__doc__ = cls.__doc__
+    part.__doc__ = f"{inspect.cleandoc(cls.__doc__ or '')} (this command reads only the fields below)".strip()
     return part(**{name: getattr(value, name) for name in names})
 
 

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Literal
 
-from quadjax.cli._tyro import parse
+from quadjax.cli._tyro import VehiclePreset, parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.render import RenderUnavailable
 from quadjax.report.suite import run_suite, write_videos
@@ -66,7 +66,7 @@ class Args:
     """maneuver of the robustness sweep"""
     baseline: bool = True
     """also evaluate the classical relaxed-hover baseline on the same seeds"""
-    vehicle_preset: str = "paper"
+    vehicle_preset: VehiclePreset = "paper"
     """vehicle preset (quadjax.sim.params.PRESETS) the policy must match"""
     failed_rotor: int = 1
     """rotor 1..4 that fails at t = 0"""

@@ -31,22 +31,23 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, load_preset
+from quadjax.agents.config import DEFAULT_PRESET, TrainConfig, list_presets, load_preset
 from quadjax.agents.refine import actor_params_from_policy
 from quadjax.agents.sac.trainer import make_trainer
 from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy, PolicyFileError
-from quadjax.runs.training import TrainingDiverged, refine_run
+from quadjax.runs.training import TrainingDiverged, refine_run, refine_steps
 
 __all__ = ["build_parser", "main"]
 
 PROG = "python -m quadjax refine"
 GROUPS = ("run", "task", "vehicle", "refine", "eval")
 """The config's concerns refinement reads, and so the ones its command line offers."""
-FIELDS = {"run": ("name", "seed", "run_root", "num_seeds", "population_split"),
+FIELDS = {"run": ("name", "seed", "run_root"),
           "eval": ("envs", "trajectory", "seconds", "pass_rmse", "stop_on_pass", "confirm")}
 """Of those, the groups it reads only in part: the fields it offers of them (SAC's length,
-checkpoints, logging, CPU split and evaluation schedule are the training command's)."""
+checkpoints, logging, populations, CPU split and evaluation schedule are the training command's:
+a refinement is one learner's)."""
 
 
 def _start(args: argparse.Namespace) -> tuple[TrainConfig, Any, str]:
@@ -77,12 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser._optionals.title = "the starting policy and the output"
     parser.add_argument("--policy", help="training run directory, an exported policy (.npz), or a "
                         "checkpoint or networks file (.msgpack, with --preset); required")
-    parser.add_argument("--preset", help="task to refine on (default: the run's config, or the preset that "
-                        "trained the .npz, from its metadata)")
-    parser.add_argument("--iterations", type=int, help="refinement steps (default: the config's refine.iterations, "
-                        "or 600 where that is 0)")
-    parser.add_argument("--out", help="output directory for refine.csv, refined_policy.npz (the best evaluated "
-                        "iterate) and refine_last_policy.npz (the last) (default: the run directory, or "
+    parser.add_argument("--preset", metavar="NAME", help=f"training preset to refine on ({', '.join(list_presets())}; "
+                        "default: the run's config, or the preset that trained the .npz, from its metadata)")
+    parser.add_argument("--iterations", type=int, metavar="INT", help="refinement steps, rounded up to whole "
+                        "--refine.chunk (default: the config's refine.iterations, or 600 where that is 0)")
+    parser.add_argument("--out", metavar="DIR", help="output directory for refine.csv, refined_policy.npz (the best "
+                        "evaluated iterate) and refine_last_policy.npz (the last) (default: the run directory, or "
                         "RUN_ROOT/refine-NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: True)")
@@ -141,7 +142,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             out = Path(config.run.run_root) / f"refine-{Path(args.policy).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
         out.mkdir(parents=True, exist_ok=True)
-        print(f"refining {source} on preset {config.run.name!r} for {iterations} steps "
+        steps = refine_steps(iterations, config.refine.chunk)
+        rounded = f" ({flag} {iterations} rounded up to whole --refine.chunk {config.refine.chunk})" \
+            if steps != iterations else ""
+        print(f"refining {source} on preset {config.run.name!r} for {steps} steps{rounded} "
               f"({PROG} {' '.join(shlex.quote(a) for a in argv)})")
         carried = {}  # what the starting policy says of the SAC run that made it
         if isinstance(start, Policy):

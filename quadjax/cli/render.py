@@ -33,7 +33,7 @@ import sys
 from pathlib import Path
 from typing import Literal
 
-from quadjax.cli._tyro import parse
+from quadjax.cli._tyro import VehiclePreset, parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.render import RenderUnavailable, VideoConfig, render_rollout, simulate
 from quadjax.rollout.evaluation import EvalError
@@ -72,7 +72,7 @@ class Args:
     """video size WIDTHxHEIGHT (pixels)"""
     camera: Literal["overview", "chase"] = "overview"
     """overview: fixed, fits the goal path and the flight; chase: follows the vehicle"""
-    vehicle_preset: str = "paper"
+    vehicle_preset: VehiclePreset = "paper"
     """vehicle preset (quadjax.sim.params.PRESETS)"""
     failed_rotor: int = 1
     """rotor 1..4 that fails at t = 0 (0: none)"""

@@ -34,7 +34,7 @@ from typing import Annotated, Any
 import tyro
 
 from quadjax.baseline import BaselineConfig, BaselineController
-from quadjax.cli._tyro import parse
+from quadjax.cli._tyro import VehiclePreset, parse
 from quadjax.policy.runtime import PolicyFileError
 from quadjax.report.scenarios import SCENARIOS, ControllerFactory, run_scenarios, scenario_cases, write_scenario_report
 from quadjax.rollout.evaluation import EvalError, check_policy, numpy_controller
@@ -85,7 +85,7 @@ class Args:
     """seed of the perturbations and wind directions"""
     baseline: bool = True
     """also fly the classical relaxed-hover baseline (designed for each failed rotor)"""
-    vehicle_preset: str = "paper"
+    vehicle_preset: VehiclePreset = "paper"
     """vehicle preset (quadjax.sim.params.PRESETS) the policies must match"""
 
 

@@ -46,12 +46,14 @@ import time
 import tomllib
 from pathlib import Path
 
+import jax
+
 from quadjax.agents.config import DEFAULT_PRESET, RunConfig, TrainConfig, list_presets, load_preset
 from quadjax.cli._tyro import describe, parse_config
 from quadjax.policy.runtime import Policy
 from quadjax.rollout.evaluation import hover_check
 from quadjax.runs import distributed, pipeline
-from quadjax.runs.checkpoint import CheckpointError
+from quadjax.runs.checkpoint import CheckpointError, warm_start_file
 from quadjax.runs.loading import policy_to_fly
 from quadjax.runs.training import TrainingDiverged, train
 
@@ -73,8 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument("--config", metavar="FILE", help="a run's config.json (or a preset-style TOML file)")
     start.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its checkpoint, "
                        "on its own config.json (a pipeline run: from its first unfinished stage)")
-    parser.add_argument("--run-dir", help="directory for this run (default: RUN_ROOT/NAME-seedS-TIME; a pipeline: "
-                        "RUN_ROOT/NAME-TIME)")
+    parser.add_argument("--run-dir", metavar="DIR", help="directory for this run (default: "
+                        "RUN_ROOT/NAME-seedS-TIME; a pipeline: RUN_ROOT/NAME-TIME)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True,
                         help="show a progress bar (default: True)")
     parser.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
@@ -86,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     multi = parser.add_argument_group("multi-process data parallelism (jax.distributed; every process runs the "
                                       "same command with its own --process-id and the same --run-dir)")
     multi.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
-    multi.add_argument("--num-processes", type=int, default=1, help="processes in the run (default 1)")
-    multi.add_argument("--process-id", type=int, default=0, help="this process's index, 0 .. N-1")
+    multi.add_argument("--num-processes", type=int, default=1, metavar="INT", help="processes in the run (default: 1)")
+    multi.add_argument("--process-id", type=int, default=0, metavar="INT",
+                       help="this process's index, 0 .. N-1 (default: 0)")
     return parser
 
 
@@ -118,6 +121,15 @@ def refined_note(path: Path) -> str:
         return (" (iteration 0: the policy the refinement started from; it passed the refinement's first "
                 "evaluation, or no iterate flew better)")
     return f" (iteration {iteration})" if iteration > 0 else ""
+
+
+def planned_devices(config: TrainConfig, num_processes: int) -> int:
+    """The devices a run of `config` would train on over `num_processes` processes like this one:
+    `run.cpu_devices` each where it splits the CPU, else this process's devices (`--dry-run`'s
+    check; it starts JAX's backends, so the run itself does not call it)."""
+    if config.run.cpu_devices > 1 and jax.default_backend() == "cpu":
+        return config.run.cpu_devices * num_processes
+    return jax.local_device_count() * num_processes
 
 
 def start_name(args: argparse.Namespace) -> str:
@@ -201,7 +213,10 @@ def main(argv: list[str] | None = None) -> int:
         # Validated for its processes here, before they connect to each other.
         config = parse_config(start, rest, PROG, describe(parser, __doc__.split("\n\n")[0], start_name(args)),
                               num_processes=args.num_processes)
-        if args.dry_run:
+        if config.run.init_from and not args.resume:
+            warm_start_file(config.run.init_from)  # a missing file named before anything compiles
+        if args.dry_run:  # the checks a run makes of its devices too, without starting it
+            config.validate(num_devices=planned_devices(config, args.num_processes), num_processes=args.num_processes)
             print(json.dumps(config.to_dict(), indent=2))
             return 0
         distributed.use_cpu_devices(config.run.cpu_devices)  # before JAX starts; a resumed run's own

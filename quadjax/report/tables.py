@@ -351,7 +351,7 @@ def readme_section(report_dir: str | Path, readme_dir: str | Path) -> str:
         for n in names:
             m = {mm["case"]: mm for mm in s["controllers"][n]["metrics"]}[land[0]]
             parts.append(f"{n} {fmt(_num(m['touchdown_speed_mean']))} m/s and "
-                         f"{fmt(_num(m['touchdown_horizontal_error_mean']))} m")
+                         f"{fmt(_num(m['touchdown_horizontal_error_mean']), 4)} m")
         land_line = "Landing (mean touchdown vertical speed and horizontal error): " + "; ".join(parts) + ".\n\n"
     timing = ", ".join(f"{n} {s['controllers'][n]['seconds']:.1f} s" for n in names)
     return f"""Generated from [`{rel}/report.md`]({rel}/report.md) by
@@ -368,7 +368,8 @@ over the seeds that did not crash.
 
 {chr(10).join(lines)}
 
-{land_line}Simulation time of the {s['total_cases']} cases x {s['seeds']} seeds (compile included): {timing}.
+{land_line}Simulation time of the {s['total_cases']} cases x {s['seeds']} seeds (compile included): {timing}
+({s.get('machine', 'machine not recorded')}).
 Figures, the robustness sweep and the baseline's design and limits: [`{rel}/report.md`]({rel}/report.md).
 """
 

@@ -206,7 +206,7 @@ def check_policy(policy: Policy, preset: str, params: Any, action_scale: float =
     """The policy must have been made for this preset and the SPEC action convention."""
     if policy.preset != preset:
         raise EvalError(f"the policy was trained for parameter preset {policy.preset!r}, not {preset!r} "
-                        f"(pass --vehicle-preset {policy.preset} to evaluate it there)")
+                        f"(pass --vehicle.preset {policy.preset} to evaluate it there)")
     for name, got, want in (("action_scale", policy.action_scale, action_scale),
                             ("w_max", policy.w_max, float(params.w_max)),
                             ("u_hover", policy.u_hover, float(params.u_hover))):

@@ -19,7 +19,8 @@ from flax import serialization
 from quadjax.runs.distributed import to_devices
 from quadjax.utils import atomic_write_bytes
 
-__all__ = ["save_checkpoint", "load_checkpoint", "save_networks", "warm_start", "CheckpointError", "WARM_START_FIELDS"]
+__all__ = ["save_checkpoint", "load_checkpoint", "save_networks", "warm_start", "warm_start_file", "CheckpointError",
+           "WARM_START_FIELDS"]
 
 WARM_START_FIELDS = ("actor", "actor_average", "critic", "target_critic", "log_alpha")
 """The parts of a checkpoint a warm start copies (networks and temperature, not
@@ -67,6 +68,21 @@ def save_networks(path: str | Path, state: Any) -> Path:
     return Path(path)
 
 
+def warm_start_file(source: str | Path) -> Path:
+    """The file `run.init_from = source` reads: `source` itself, or its checkpoint.msgpack where it
+    is a run directory; a relative path is looked up in the working directory, then in the
+    repository (presets name files shipped in policies/). CheckpointError where there is none."""
+    path = Path(source)
+    if not path.exists() and not path.is_absolute():
+        in_repo = Path(__file__).resolve().parents[2] / path  # this file is quadjax/runs/checkpoint.py
+        path = in_repo if in_repo.exists() else path
+    if path.is_dir():
+        path = path / "checkpoint.msgpack"
+    if not path.is_file():
+        raise CheckpointError(f"run.init_from: no checkpoint at {path}")
+    return path
+
+
 def warm_start(state: Any, source: str | Path) -> Any:
     """`state` with its networks and temperature taken from the checkpoint at
     `source`: a checkpoint file, a run directory holding checkpoint.msgpack, or
@@ -76,16 +92,7 @@ def warm_start(state: Any, source: str | Path) -> Any:
     Optimiser states, the replay buffer, environments and counters stay fresh,
     so a run on a new task (for example tracking after hover) starts from a
     policy that already flies. The networks' shapes must match."""
-    path = Path(source)
-    if not path.exists() and not path.is_absolute():
-        # Presets name files shipped in the repository (policies/...): also look there
-        # (this file is quadjax/runs/checkpoint.py in the repository).
-        in_repo = Path(__file__).resolve().parents[2] / path
-        path = in_repo if in_repo.exists() else path
-    if path.is_dir():
-        path = path / "checkpoint.msgpack"
-    if not path.is_file():
-        raise CheckpointError(f"run.init_from: no checkpoint at {path}")
+    path = warm_start_file(source)
     try:
         saved = serialization.msgpack_restore(path.read_bytes())["state"]["replicated"]
     except Exception as err:  # noqa: BLE001 - msgpack raises many types for bad files

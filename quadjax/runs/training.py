@@ -48,7 +48,7 @@ from quadjax.runs.background import BackgroundWriter, host_snapshot
 from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint, save_networks, warm_start
 from quadjax.runs.plots import plot_rows
 
-__all__ = ["train", "refine_run", "passes", "TrainingDiverged"]
+__all__ = ["train", "refine_run", "refine_steps", "passes", "TrainingDiverged"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -434,6 +434,12 @@ def _best_actor(run_dir: Path, trainer, state) -> Any:
     return serialization.from_state_dict(template, saved[field])
 
 
+def refine_steps(iterations: int, chunk: int) -> int:
+    """The refinement steps `refine_run` makes when asked for `iterations`: whole chunks of `chunk`
+    (`refine.chunk` steps are one jitted call)."""
+    return math.ceil(iterations / chunk) * chunk
+
+
 def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: bool = True,
                iterations: int | None = None, metadata: dict | None = None,
                population_shardings: Any = None) -> Path:
@@ -486,7 +492,7 @@ def refine_run(trainer: Trainer, run_dir: Path, actor_params: Any, progress: boo
     t0 = time.perf_counter()
     best = {"iteration": 0, "wall_time_s": 0.0, **evaluate(actor_params)}
     best_params, rows = actor_params, [best]
-    n_chunks = math.ceil(iterations / config.refine.chunk)
+    n_chunks = refine_steps(iterations, config.refine.chunk) // config.refine.chunk
     _write_rows(csv_path, rows, ["iteration", "wall_time_s"])
     if config.eval.stop_on_pass and passes(best, config):
         n_chunks = 0  # the starting policy passes already: nothing to refine, nothing to compile

@@ -110,7 +110,8 @@ class EnvConfig:
     None: no time limit of the env's own, for Brax's EpisodeWrapper to impose one
     (it reports the truncation)."""
     tilt_deg: tuple[float, float] = (1.25, 5.0)
-    """Initial tilt (deg) about a uniformly random axis (SPEC section 5 seeds)."""
+    """Initial tilt (deg) about a uniformly random axis: SPEC section 5's seeds draw [1.25, 5] (the
+    default); the training presets widen it to train on more than the test draws."""
     body_rate_max: float = 0.25
     """Initial body rates uniform in [-x, x] rad/s per axis."""
     velocity_max: float = 0.125
