@@ -108,7 +108,7 @@ def _fields_of(value: Any, names: Sequence[str]) -> Any:
     part = dataclasses.make_dataclass(
         cls.__name__, [(name, Annotated[hints[name], tyro.conf.arg(help=helps.get(name))],
                         dataclasses.field(default=getattr(value, name))) for name in names], frozen=True)
-    part.__doc__ = f"{inspect.cleandoc(cls.__doc__ or '')} (this command reads only the fields below)".strip()
+    part.__doc__ = f"{inspect.cleandoc(cls.__doc__ or '')} This command reads only the fields below.".strip()
     return part(**{name: getattr(value, name) for name in names})
 
 
