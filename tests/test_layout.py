@@ -213,6 +213,41 @@ def test_the_docs_name_files_and_modules_that_exist():
     assert not stale, "stale references:\n" + "\n".join(stale)
 
 
+MARKDOWN_FILES = ["README.md", "CHANGELOG.md", "docs/*.md", "policies/*.md", "benchmarks/*.md", "experiments/**/*.md"]
+LINK = re.compile(r"\]\(((?:[^()\s#]*?\.md)?)#([^)\s]+)\)")
+"""A Markdown link to a heading: [text](file.md#anchor), or (#anchor) in the same file."""
+
+
+def _anchors(text: str) -> set[str]:
+    """The anchors GitHub gives a Markdown file's headings: lower case, punctuation but - and _ dropped,
+    spaces as hyphens, a repeated heading numbered (-1, -2); fenced code left out."""
+    anchors, seen, fenced = set(), {}, False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        elif not fenced and (m := re.match(r"#{1,6}\s+(.*?)\s*$", line)):
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
+            anchors.add(f"{slug}-{seen[slug]}" if slug in seen else slug)
+            seen[slug] = seen.get(slug, 0) + 1
+    return anchors
+
+
+def test_the_docs_link_to_headings_that_exist():
+    """A link to a section (RESULTS.md#training-speed-...) that a renamed heading left pointing nowhere."""
+    broken, links = [], 0
+    for pattern in MARKDOWN_FILES:
+        for path in sorted(ROOT.glob(pattern)):
+            if ".venv" in path.parts:
+                continue
+            for m in LINK.finditer(path.read_text()):
+                target, links = (path.parent / m.group(1)) if m.group(1) else path, links + 1
+                if not target.is_file() or m.group(2) not in _anchors(target.read_text()):
+                    broken.append(f"{path.relative_to(ROOT)}: {m.group(0)}")
+    assert links > 10 and not broken, "links to no heading:\n" + "\n".join(broken)
+    assert _anchors("# A b\n```\n# not a heading\n```\n## Training speed (`benchmarks/x.py`)\n# A b\n") == {
+        "a-b", "training-speed-benchmarksxpy", "a-b-1"}
+
+
 def test_the_reference_checker_sees_a_moved_file_and_a_moved_name():
     """Not vacuous: the old flat paths of moved code are caught, their new ones pass."""
     assert _stale_paths("see `quadjax/baseline.py` and quadjax/report/mjcf.py") == {"quadjax/baseline.py"}
