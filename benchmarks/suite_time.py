@@ -86,7 +86,7 @@ def clean_head() -> str:
 
 def fresh_clone_run(log: Path) -> dict:
     """Clone HEAD, run its `.ci/run`, and return the figures: wall, install and pytest seconds, CPU seconds,
-    the test counts, the exit status (the clone's output goes to `log`)."""
+    the test counts, the exit status (the clone's output, with pytest's 30 slowest tests, goes to `log`)."""
     with tempfile.TemporaryDirectory(prefix="quadjax-suite-") as tmp:
         clone = Path(tmp) / ROOT.name
         subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
@@ -95,6 +95,8 @@ def fresh_clone_run(log: Path) -> dict:
             (Path(tmp) / "shared").symlink_to(shared)
         env = {k: v for k, v in os.environ.items() if k not in ("VIRTUAL_ENV", "JAX_COMPILATION_CACHE_DIR")}
         env["CI"] = "true"
+        # The slowest tests in the log, to compare runs by (it changes only what pytest prints).
+        env["PYTEST_ADDOPTS"] = (env.get("PYTEST_ADDOPTS", "") + " --durations=30").strip()
         env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
                                       if not p.startswith(str(Path(sys.prefix))))  # the system's python3, not ours
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -154,10 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: load average {load:.2f} before the first run: other work shares the CPU", file=sys.stderr)
     for i in range(args.runs):
         log = Path(tempfile.gettempdir()) / f"quadjax-suite-{commit}-{i}.log"
-        probe_before = probe_seconds()
+        date, probe_before = datetime.now(UTC).strftime("%Y-%m-%d %H:%M"), probe_seconds()
         run = fresh_clone_run(log)
-        run.update(date=datetime.now(UTC).strftime("%Y-%m-%d %H:%M"), commit=commit,
-                   probe_before_s=probe_before, probe_after_s=probe_seconds())
+        run.update(date=date, commit=commit, probe_before_s=probe_before, probe_after_s=probe_seconds())
         runs.append(run)
         print(table_row(run), f"(log: {log})", flush=True)
     text = report(runs, machine)
