@@ -10,8 +10,9 @@ it ran. The target is the whole command in at most 600 s on this project's 2-cor
 The suite is mostly XLA compiles, and the machines of one kind differ in speed from hour to hour
 by more than most changes to the suite save. So before and after each run a probe times one
 such compile: a small trainer's `init` and first `chunk`, in a fresh process without a
-compilation cache, at the tests' optimisation level. Compare runs by their figures and their
-probes. Prints a table and the machine; writes the `suite_time` section of benchmarks/RESULTS.md.
+compilation cache, at the tests' optimisation level. It sees the machine around the run, not
+during it: two runs with the same probes can still differ (the CPU seconds show by how much).
+Prints a table and the machine; writes the `suite_time` section of benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ def report(runs: list[dict], machine: str) -> str:
              f"The README's test command (`.ci/run`: a new virtual environment, the install, pytest) on a fresh "
              f"clone; target: the whole command in at most {TARGET_S:.0f} s. CPU: user and system seconds of "
              "everything it ran. Probe: a small trainer's first compile in a fresh process, before and after "
-             "the run (the machine's speed at the time).", "",
+             "the run (the machine's speed around it, not during it).", "",
              "| date (UTC) | commit | install (s) | pytest (s) | whole command (s) | CPU (s) | tests | probe (s) "
              "| within target |",
              "|---|---|---|---|---|---|---|---|---|", *map(table_row, runs)]
