@@ -28,7 +28,11 @@ _LAZY = {
     "EnvConfig": "quadjax.task.env",
     "QuadrotorEnv": "quadjax.task.env",
     "Policy": "quadjax.policy.runtime",
+    "PolicyFileError": "quadjax.policy.runtime",
     "export_policy": "quadjax.policy.export",
+    "numpy_controller": "quadjax.rollout.engine",
+    "run_maneuver": "quadjax.rollout.evaluation",
+    "maneuver_metrics": "quadjax.rollout.evaluation",
     "Case": "quadjax.rollout.evaluation",
     "run_cases": "quadjax.rollout.evaluation",
     "hover_check": "quadjax.rollout.evaluation",
@@ -37,6 +41,7 @@ _LAZY = {
     "load_preset": "quadjax.agents.config",
     "make_trainer": "quadjax.agents.sac.trainer",
     "train": "quadjax.runs.training",
+    "load_policy": "quadjax.runs.loading",
 }
 """Top-level name -> the module that defines it."""
 __all__ = sorted(_LAZY)

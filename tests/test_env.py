@@ -118,6 +118,9 @@ def test_brax_env_interface():
     assert s.pipeline_state.quad.position.shape == (3,)
     out = rollout(ENV, s, jnp.zeros((T, 4)))
     assert out.obs.shape == (T, 22) and out.obs.dtype == jnp.float32
+    for action in (jnp.zeros(3), jnp.zeros((1, 4))):  # refused while tracing, naming the shape
+        with pytest.raises(ValueError, match=r"action must have shape \(4,\) .* got \(" + str(action.shape[0])):
+            ENV.step(s, action)
     assert out.reward.shape == (T,) and out.done.shape == (T,)
     assert out.info["truncation"].shape == (T,)
 
@@ -456,10 +459,21 @@ def test_wind_direction_heading_and_elevation():
     (dict(crash_distance=0.0), "crash_distance"),
     (dict(tilt_deg=(5.0, 1.0)), "tilt_deg"),
     (dict(pwm_clip_gradient=-0.1), "pwm_clip_gradient"),
+    (dict(trajectories="saddle"), r"trajectories must be a tuple, e.g. \('saddle',\), got 'saddle'"),
+    (dict(failed_rotors=2), r"failed_rotors must be a tuple, e.g. \(2,\), got 2"),
+    (dict(wind_range=2.0), "wind_range must be a tuple"),
 ])
 def test_env_config_validation(kwargs, field):
     with pytest.raises(ValueError, match=field):
         EnvConfig(**kwargs)
+
+
+def test_env_config_takes_lists_as_tuples():
+    """A list (from JSON, say) is kept as a tuple: the config stays hashable, a static argument of jit."""
+    config = EnvConfig(failed_rotors=[1, 2], trajectories=["hover", "saddle"], wind_range=[0.0, 2.0])
+    assert config == EnvConfig(failed_rotors=(1, 2), trajectories=("hover", "saddle"), wind_range=(0.0, 2.0))
+    assert hash(config) == hash(EnvConfig(failed_rotors=(1, 2), trajectories=("hover", "saddle"),
+                                          wind_range=(0.0, 2.0)))
 
 
 # --- fresh auto-resets and per-env parameters -------------------------------------------------

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from test_train import tiny_config
 
+from quadjax.baseline import BaselineController
 from quadjax.inference import Policy
 from quadjax.rollout import evaluation
 from quadjax.rollout.engine import HostPolicy, Rollout
@@ -207,8 +208,21 @@ def test_numpy_policies_share_one_compiled_flight_and_each_flies_its_own():
     assert len(evaluation._NUMPY_CASES_FLIGHTS) == 1 and runs[1].compile_seconds < runs[0].compile_seconds
     assert not np.array_equal(runs[0].record.pwm, runs[1].record.pwm)
     np.testing.assert_array_equal(runs[0].record.pwm, runs[2].record.pwm)
+    # A loaded Policy given to run_cases as it is flies as its numpy_controller (the same program).
+    np.testing.assert_array_equal(run_cases(hover, cases, seeds=2, duration_s=3.0).record.pwm, runs[0].record.pwm)
+    assert len(evaluation._NUMPY_CASES_FLIGHTS) == 1
     with pytest.raises(RuntimeError, match="has no NumPy policy"):
         HostPolicy()(np.zeros((1, 22), np.float32))
+
+
+def test_a_policy_or_a_controller_given_to_the_other_entry_point_is_named():
+    """run_maneuver flies policies, run_cases controllers (and policies): a mix-up names the right one."""
+    with pytest.raises(TypeError, match=r"BaselineController is a Controller .* run_cases\(controller"):
+        run_maneuver(BaselineController(), "hover", 2)
+    with pytest.raises(TypeError, match=r"cases must be Case objects .* got 'hover'"):
+        run_cases(Policy.load(SHIPPED), ["hover"], 2)
+    with pytest.raises(TypeError, match="controller must be a Controller or a NumPy policy, got str"):
+        run_cases("policies/paper_hover.npz", [Case("hover")], 2)
 
 
 def test_cli_end_to_end_with_readme(tmp_path, capsys):

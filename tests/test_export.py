@@ -135,6 +135,8 @@ def test_truncated_and_missing_files(policy_file, tmp_path):
         Policy.load(truncated)
     with pytest.raises(PolicyFileError, match="not found"):
         Policy.load(tmp_path / "nope.npz")
+    with pytest.raises(PolicyFileError, match=r"is a directory; Policy.load reads one .npz file .*load_policy"):
+        Policy.load(tmp_path)
     npy = tmp_path / "array.npz"  # a .npy under a .npz name: np.load alone would return an array
     with npy.open("wb") as f:
         np.save(f, np.zeros(3))
@@ -165,7 +167,7 @@ def test_loading_never_unpickles(tmp_path, policy_file):
     np.savez(evil, **{**arrays, "meta_note": np.array([_LeavesAMark(mark)], dtype=object)})
     with zipfile.ZipFile(evil) as z:
         assert "meta_note.npy" in z.namelist()
-    with pytest.raises(PolicyFileError, match="allow_pickle|Object arrays"):
+    with pytest.raises(PolicyFileError, match=r"holds an object \(pickled\) array: .* never unpickled"):
         Policy.load(evil)
     assert not mark.exists()
 
@@ -181,3 +183,17 @@ def test_export_refuses_metadata_a_reader_would_have_to_unpickle(tmp_path, actor
 def test_bad_observation_shape(policy_file):
     with pytest.raises(ValueError, match="22"):
         Policy.load(policy_file)(np.zeros(21))
+
+
+@pytest.mark.parametrize("obs", [None, np.array([None] * 22), np.zeros(22, complex), np.array(["0.1"] * 22)])
+def test_an_observation_of_no_real_numbers_is_refused(policy_file, obs):
+    with pytest.raises(TypeError, match="observation must hold real numbers, got dtype"):
+        Policy.load(policy_file)(obs)
+
+
+def test_a_policy_prints_as_one_line(policy_file):
+    """A notebook shows the policy, not its weights."""
+    pi = Policy.load(policy_file)
+    text = repr(pi)
+    assert "\n" not in text and text.startswith(f"Policy(preset={pi.preset!r}, layers=22-")
+    assert text.count("-") == len(pi.weights) and "-4," in text and "meta_" in text

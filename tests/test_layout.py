@@ -255,3 +255,13 @@ def test_the_reference_checker_sees_a_moved_file_and_a_moved_name():
     assert not _resolves("quadjax.mjcf.model_xml") and _resolves("quadjax.report.mjcf.model_xml")
     assert not _resolves("quadjax.rollout.engine.no_such_name")
     assert _resolves("quadjax.inference.Policy") and _resolves("quadjax.task.env.QuadrotorEnv.step")
+
+
+def test_every_top_level_name_resolves():
+    """`quadjax.X` for every name `quadjax` lists (loaded lazily: a moved name fails only when used)."""
+    import quadjax
+
+    assert {"Policy", "PolicyFileError", "run_maneuver", "maneuver_metrics", "run_cases", "numpy_controller",
+            "load_policy", "train", "load_preset"} <= set(quadjax.__all__)
+    missing = [name for name in quadjax.__all__ if getattr(quadjax, name, None) is None]
+    assert not missing, missing

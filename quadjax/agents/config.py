@@ -619,7 +619,12 @@ def list_presets() -> list[str]:
 def load_preset(name: str) -> TrainConfig:
     """The TrainConfig of preset `name` (a file train/NAME.toml, nested by concern: [run],
     [task], [vehicle], [sac], [refine], [eval]), or of a TOML path; run.name defaults to the
-    file's name."""
+    file's name.
+
+    The presets with a pipeline file (train/pipelines/NAME.toml: `robust`, `tracking`) are made
+    by their pipeline's stages (`quadjax.runs.pipeline.run_pipeline`, which `python -m
+    quadjax.train --preset NAME` runs); their TrainConfig here is the stages' task, and `train`
+    of it is plain SAC on that task (train/robust.toml says how far that gets)."""
     path = Path(name)
     if path.suffix != ".toml" or not path.exists():
         path = preset_dir() / f"{name}.toml"

@@ -42,6 +42,10 @@ class Policy:
 
     `weights[i]` has shape (in, out) and `biases[i]` shape (out,); the last pair
     is the mean head. Observations are normalised as (obs - obs_mean) / obs_std.
+
+    `Policy.load(path)` reads and checks a SPEC section 6 file (PolicyFileError naming the
+    problem); `pi(obs)` gives the actions of observations (22,) or (N, 22); `metadata` holds
+    the file's `meta_*` entries under their file names (`meta_seed`, `meta_eval_return`).
     """
 
     weights: tuple[np.ndarray, ...]
@@ -54,10 +58,20 @@ class Policy:
     preset: str
     metadata: dict
 
+    def __repr__(self) -> str:
+        """One line (the dataclass's would print every weight): preset, layer widths, metadata keys."""
+        widths = "-".join(str(n) for n in (OBS_SIZE, *(w.shape[1] for w in self.weights)))
+        return (f"Policy(preset={self.preset!r}, layers={widths}, action_scale={self.action_scale:g}, "
+                f"w_max={self.w_max:g}, u_hover={self.u_hover:g}, metadata={sorted(self.metadata)})")
+
     @classmethod
     def load(cls, path: str | Path) -> Policy:
         """Read and validate a SPEC section 6 .npz policy."""
         path = Path(path)
+        if path.is_dir():
+            raise PolicyFileError(f"{path} is a directory; Policy.load reads one .npz file (a training run's is "
+                                  "RUN/policy.npz; quadjax.runs.loading.load_policy picks the policy to fly from a "
+                                  "run directory)")
         if not path.is_file():
             raise PolicyFileError(f"policy file not found: {path}")
         if not zipfile.is_zipfile(path):  # np.load would guess at other formats (and suggest unpickling)
@@ -67,6 +81,9 @@ class Policy:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
+            if isinstance(err, ValueError) and "Object arrays" in str(err):
+                raise PolicyFileError(f"{path} holds an object (pickled) array: a policy file holds numeric and "
+                                      "string arrays only (SPEC section 6), and is never unpickled") from err
             raise PolicyFileError(f"{path} is not a readable .npz policy file (corrupt or truncated?): {err}") from err
         return cls.from_arrays(arrays, source=str(path))
 
@@ -152,7 +169,10 @@ class Policy:
 
         A non-finite observation gives non-finite actions (nothing is raised mid-flight): the
         caller checks its state estimate."""
-        obs = np.asarray(obs, np.float32)
+        obs = np.asarray(obs)
+        if obs.dtype.kind not in "biuf":
+            raise TypeError(f"observation must hold real numbers, got dtype {obs.dtype}")
+        obs = obs.astype(np.float32, copy=False)
         if obs.shape[-1:] != (OBS_SIZE,) or obs.ndim not in (1, 2):
             raise ValueError(f"observation must have shape (22,) or (N, 22), got {obs.shape}")
         # Each observation is one (1, 22) row through every layer, batch or not: a stacked matmul

@@ -86,6 +86,9 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
     `failed_rotor` 0: no rotor fails (a nominal flight). Metrics need `duration_s` > 5 s
     (their window starts there); shorter flights serve videos and plots."""
     _check_maneuver(maneuver)
+    if _is_controller(policy):
+        raise TypeError(f"run_maneuver flies a policy (observations -> actions); {type(policy).__name__} is a "
+                        "Controller (init and step): fly it with run_cases(controller, [Case(maneuver)])")
     if not callable(policy):
         raise TypeError(f"policy must be callable (a quadjax.policy.runtime.Policy, say), got {type(policy).__name__}"
                         + (": load a file with Policy.load(path)" if isinstance(policy, (str, Path)) else ""))
@@ -304,16 +307,30 @@ def _stack_params(items: list[QuadParams]) -> QuadParams:
     return jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x, np.float32) for x in xs])), *items)
 
 
-def run_cases(controller: Controller, cases: list[Case], seeds: int = 100, *, duration_s: float = 40.0,
+def _is_controller(obj: Any) -> bool:
+    """Whether `obj` has the `Controller` methods (init, step), as BaselineController does."""
+    return callable(getattr(obj, "init", None)) and callable(getattr(obj, "step", None))
+
+
+def run_cases(controller: Controller | NumpyPolicy, cases: list[Case], seeds: int = 100, *, duration_s: float = 40.0,
               seed: int = 0, params: QuadParams | None = None, failed_rotor: int = 1,
               record: int = 1) -> CaseRun:
     """Run every case with `seeds` perturbed starts, all in one jitted, vmapped scan (`engine.fly`).
 
     SPEC section 5: failure of `failed_rotor` at t = 0, `duration_s` s (land ends at
     20 s), crash when the state is non-finite or the goal error exceeds 3 m. Returns
-    the metrics of each case and the trajectories of its first `record` seeds."""
+    the metrics of each case and the trajectories of its first `record` seeds. `controller` is a
+    `Controller` (BaselineController, `jax_controller(fn)`) or a NumPy policy obs (N, 22) ->
+    actions (N, 4), such as a loaded Policy, which flies through `numpy_controller`."""
     if not cases:
         raise ValueError("run_cases needs at least one Case")
+    bad = [c for c in cases if not isinstance(c, Case)]
+    if bad:
+        raise TypeError(f"cases must be Case objects (Case('hover'), Case('saddle', wind_level=2.0)), got {bad[0]!r}")
+    if not _is_controller(controller):
+        if not callable(controller):
+            raise TypeError(f"controller must be a Controller or a NumPy policy, got {type(controller).__name__}")
+        controller = numpy_controller(controller)
     if seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     check_rotor(failed_rotor, "failed_rotor", or_else=(0, "no failure"))

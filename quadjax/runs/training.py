@@ -250,6 +250,11 @@ def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, 
     config.json is used). `stop_after_chunks` ends the call early (for tests
     and for splitting long runs); the run can be resumed later.
 
+    `run.cpu_devices` splits the CPU only where nothing has run on it yet: the command line
+    does it, a notebook calls `quadjax.runs.distributed.use_cpu_devices` before any JAX work
+    (else the population's seeds share one device). A pipeline preset (`robust`, `tracking`)
+    is run by `quadjax.runs.pipeline.run_pipeline`, not by this.
+
     In a multi-process run (`quadjax.runs.distributed.initialize` first) every process calls
     this with the same arguments and `run_dir`; process 0 writes the run directory and does
     the refinement, the others train with it and return when SAC ends."""

@@ -140,6 +140,16 @@ class EnvConfig:
     tells the gradient what more or less of it would do (`TrainConfig.refine.clip_gradient`)."""
 
     def __post_init__(self) -> None:
+        # The tuple fields: a list becomes a tuple (the config is a static, hashable argument of
+        # the jitted code); a bare value is refused (a string would read as its letters).
+        for name, example in (("failed_rotors", "(2,)"), ("trajectories", "('saddle',)"), ("wind_range", "(0.0, 2.0)"),
+                              ("random_segment_time", "(2.0, 4.0)"), ("curve_rate", "(0.15, 0.45)"),
+                              ("tilt_deg", "(1.25, 5.0)")):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, value := tuple(value))
+            if not isinstance(value, tuple):
+                raise ValueError(f"EnvConfig.{name} must be a tuple, e.g. {example}, got {value!r}")
         for r in self.failed_rotors:
             check_rotor(r, "each of EnvConfig.failed_rotors")
         if len(set(self.failed_rotors)) != len(self.failed_rotors):
@@ -394,6 +404,9 @@ class QuadrotorEnv(Env):
         alive = info["alive"]
         t = current.step.astype(jnp.float32) * params.dt
 
+        if jnp.shape(action) != current.pwm.shape:  # static: checked once, while tracing
+            raise ValueError(f"action must have shape {current.pwm.shape} (a PWM change per rotor, in [-1, 1]), "
+                             f"got {jnp.shape(action)}")
         # PWM update; the failed rotor is held at 0 whatever the action says.
         action = jnp.clip(action, -1.0, 1.0)
         pwm = (_clip_pwm(current.pwm + cfg.action_scale * action, cfg.pwm_clip_gradient) * alive).astype(jnp.float32)
