@@ -184,7 +184,8 @@ def test_run_maneuver_names_bad_arguments():
 def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
     """rmse is taken over t >= 5 s: a 3 s flight must not report a perfect 0 (nor pass the hover check)."""
     policy = Policy.load(SHIPPED)
-    check = hover_check(policy, seeds=2, duration_s=3.0)
+    with pytest.warns(UserWarning, match="the flight ends at 3 s, before the metric window opens at 5 s"):
+        check = hover_check(policy, seeds=2, duration_s=3.0)
     assert np.isnan(check["rmse_worst"]) and np.isnan(check["max_err_worst"]) and not check["passed"]
     run = run_cases(numpy_controller(policy), [Case("hover")], seeds=2, duration_s=3.0, record=0)
     assert np.all(np.isnan(run.per_seed["rmse"])) and np.isnan(run.metrics[0]["rmse_worst"])
@@ -213,6 +214,20 @@ def test_numpy_policies_share_one_compiled_flight_and_each_flies_its_own():
     assert len(evaluation._NUMPY_CASES_FLIGHTS) == 1
     with pytest.raises(RuntimeError, match="has no NumPy policy"):
         HostPolicy()(np.zeros((1, 22), np.float32))
+
+
+def test_an_error_of_a_numpy_policy_mid_flight_comes_out_as_itself():
+    """JAX wraps an exception of a host callback in a JaxRuntimeError: the flight raises the policy's own
+    (the sizes of the test above: its compiled flight flies these)."""
+    def broken(obs):
+        raise ZeroDivisionError("policy bug")
+
+    with pytest.raises(ZeroDivisionError, match="policy bug"):
+        run_maneuver(broken, "hover", 2, duration_s=3.0)
+    with pytest.raises(ValueError, match=r"gave actions of shape \(2, 3\) for observations of shape \(2, 22\)"):
+        run_maneuver(lambda obs: np.zeros((len(obs), 3)), "hover", 2, duration_s=3.0)
+    with pytest.raises(ZeroDivisionError, match="policy bug"):
+        run_cases(broken, [Case("hover"), Case("circle_xy", 1.0)], seeds=2, duration_s=3.0)
 
 
 def test_a_policy_or_a_controller_given_to_the_other_entry_point_is_named():

@@ -172,6 +172,16 @@ def test_loading_never_unpickles(tmp_path, policy_file):
     assert not mark.exists()
 
 
+def test_export_names_bad_arguments_and_writes_nothing(tmp_path, actor_and_params):
+    _, params = actor_and_params
+    args = dict(action_scale=0.15, w_max=900.0, u_hover=0.58, preset="paper")
+    with pytest.raises(ValueError, match=r"actor_params must be the actor's Flax parameters, .* got list"):
+        export_policy(tmp_path / "p.npz", [np.zeros((22, 4))], np.zeros(22), np.ones(22), **args)
+    with pytest.raises(PolicyFileError, match=r"p.npz \(not written\): obs_std has shape \(21,\)"):
+        export_policy(tmp_path / "p.npz", params, np.zeros(22), np.ones(21), **args)
+    assert not (tmp_path / "p.npz").exists()
+
+
 def test_export_refuses_metadata_a_reader_would_have_to_unpickle(tmp_path, actor_and_params):
     _, params = actor_and_params
     with pytest.raises(ValueError, match="metadata 'init_from' must be a number, a string"):

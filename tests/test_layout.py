@@ -10,6 +10,8 @@ import functools
 import re
 from pathlib import Path
 
+import quadjax
+
 PACKAGE = Path(__file__).resolve().parents[1] / "quadjax"
 LAYERS = ["utils", "inference", "sim", "task", "policy", "rollout", "baseline", "agents", "runs", "report", "cli"]
 """quadjax's first-level names, lowest first. `inference` is the public path of policy.runtime."""
@@ -186,6 +188,8 @@ def _resolves(ref: str) -> bool:
     parts = ref.split(".")
     if ref in DATA_PACKAGES or parts[-1] in FILE_SUFFIXES:
         return True
+    if len(parts) > 1 and parts[1] in quadjax._LAZY:  # a top-level name (loaded lazily): where it lives
+        return _resolves(f"{quadjax._LAZY[parts[1]]}.{'.'.join(parts[1:])}")
     for k in range(len(parts), 0, -1):
         if (module := _module_file(parts[:k])) is not None:
             rest = parts[k:]
@@ -255,6 +259,7 @@ def test_the_reference_checker_sees_a_moved_file_and_a_moved_name():
     assert not _resolves("quadjax.mjcf.model_xml") and _resolves("quadjax.report.mjcf.model_xml")
     assert not _resolves("quadjax.rollout.engine.no_such_name")
     assert _resolves("quadjax.inference.Policy") and _resolves("quadjax.task.env.QuadrotorEnv.step")
+    assert _resolves("quadjax.run_maneuver") and _resolves("quadjax.Policy.load") and not _resolves("quadjax.no_such")
 
 
 def test_every_top_level_name_resolves():

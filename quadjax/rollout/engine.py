@@ -134,21 +134,36 @@ class HostPolicy:
     def __init__(self, policy: NumpyPolicy | None = None):
         self._policy = policy
         self._lock = threading.RLock()
+        self._error: Exception | None = None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         if self._policy is None:
             raise RuntimeError("this compiled flight has no NumPy policy: call it inside `with host.flying(policy)`")
-        return np.asarray(self._policy(np.asarray(obs)), np.float32)
+        obs = np.asarray(obs)
+        try:
+            actions = np.asarray(self._policy(obs), np.float32)
+            if actions.shape != obs.shape[:-1] + (4,):
+                raise ValueError(f"the NumPy policy gave actions of shape {actions.shape} for observations of shape "
+                                 f"{obs.shape}; expected {obs.shape[:-1] + (4,)}")
+        except Exception as err:
+            self._error = err  # JAX hands it on wrapped: `flying` raises it as it was
+            raise
+        return actions
 
     @contextlib.contextmanager
     def flying(self, policy: NumpyPolicy) -> Iterator[None]:
-        """The block's calls of the compiled flight run `policy`."""
+        """The block's calls of the compiled flight run `policy`. An error the policy raised there
+        comes out of the block as itself (from the error JAX wraps it in)."""
         with self._lock:
-            previous, self._policy = self._policy, policy
+            previous, self._policy, self._error = self._policy, policy, None
             try:
                 yield
+            except Exception as err:  # JaxRuntimeError, or a ValueError once the program has run before
+                if self._error is None or err is self._error:
+                    raise
+                raise self._error from err
             finally:
-                self._policy = previous
+                self._policy, self._error = previous, None
 
 
 def _host_actions(policy: NumpyPolicy | HostPolicy, obs: jax.Array) -> jax.Array:

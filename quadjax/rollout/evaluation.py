@@ -30,6 +30,7 @@ import dataclasses
 import functools
 import math
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -104,8 +105,8 @@ def run_maneuver(policy: NumpyPolicy | Callable, maneuver: str = "hover", seeds:
     if jax_policy:
         return rollout(QuadrotorEnv(config, params), policy, jax.random.PRNGKey(seed), seeds, steps)
     flown, host = _numpy_maneuver_flight(config, params, seeds, steps)
-    with host.flying(policy):
-        return flown(jax.random.PRNGKey(seed))
+    with host.flying(policy):  # the flight ends inside the block: its callbacks run `policy`
+        return jax.block_until_ready(flown(jax.random.PRNGKey(seed)))
 
 
 def _flight_steps(duration_s: float, dt: float) -> int:
@@ -182,8 +183,13 @@ def maneuver_metrics(run: Rollout, maneuver: str = "hover", dt: float = 0.01) ->
     belong to the episode; a crashed seed has rmse inf (see `summarize_seeds`).
     Returns crashes, rmse mean/worst, max_err mean/worst, mean yaw rate, and for
     land the touchdown vertical speed and horizontal error (the last row of the
-    episode: the step on which the rotors are cut)."""
+    episode: the step on which the rotors are cut). A flight that ends before t = 5 s has no
+    rows in the window: its figures are NaN (a UserWarning says so). `maneuver` must be the one
+    flown (the run does not record it)."""
     _check_maneuver(maneuver)
+    if (end := float(run.time[-1])) < HOLD_TIME:
+        warnings.warn(f"the flight ends at {end:g} s, before the metric window opens at {HOLD_TIME:g} s: "
+                      "its rmse, max_err and yaw figures are NaN", UserWarning, stacklevel=2)
     return summarize_seeds(maneuver, record_metrics(run, *_window_bounds(maneuver, dt)))
 
 
