@@ -614,7 +614,14 @@ def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     exported = Policy.load(run / "best_policy.npz")
     np.testing.assert_array_equal(exported.weights[0], np.asarray(actor["params"]["Dense_0"]["kernel"]))
     assert exported.metadata["meta_seed"] == int(best["seed"])
+    assert exported.metadata["meta_failed_rotors"] == "1"  # the task it was trained on (paper_hover: rotor 1)
     assert jax.tree_util.tree_leaves(state.replicated.actor)[0].shape[0] == 2  # one learner per member
+
+
+def test_an_exported_policy_says_which_rotor_failures_it_was_trained_on():
+    assert load_preset("robust").policy_metadata()["failed_rotors"] == "1,2,3,4"
+    assert tiny_config(**{"task.failed_rotors": ()}).policy_metadata() == {
+        "train_preset": "paper_hover", "seed": 0, "failed_rotors": "none"}
 
 
 def test_background_writer_runs_one_job_at_a_time_and_raises_a_failed_one():

@@ -445,6 +445,12 @@ class TrainConfig:
         """Jitted chunks in the run (run.total_steps rounded up to whole chunks)."""
         return self.run.num_chunks
 
+    def policy_metadata(self) -> dict[str, Any]:
+        """What a policy exported from this run says of its training (its file's `meta_*` entries):
+        the preset, the seed, and the rotors whose failure it was trained on ("1", "1,2,3,4"; "none")."""
+        rotors = ",".join(str(r) for r in self.task.failed_rotors) or "none"
+        return {"train_preset": self.run.name, "seed": self.run.seed, "failed_rotors": rotors}
+
     # -- overrides ----------------------------------------------------------------
     def replace(self, **changes: Any) -> TrainConfig:
         """A copy with fields changed: `replace(**{"sac.num_envs": 512})` by dotted path, or a whole

@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     path = export_policy(out / "distilled_policy.npz", state.student, obs_mean, obs_std,
                          action_scale=task.task.action_scale, w_max=float(params.w_max),
                          u_hover=float(params.u_hover), preset=task.vehicle.preset,
-                         metadata={"train_preset": task.run.name, "teacher": str(args.teacher),
+                         metadata={**task.policy_metadata(), "seed": config.seed, "teacher": str(args.teacher),
                                    "distill_iterations": int(state.iterations), **{k: eval_[k] for k in eval_}})
     print(f"distilled policy: {path}")
     return 0

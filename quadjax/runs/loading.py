@@ -59,7 +59,7 @@ def _policy_from_checkpoint(ckpt: Path, config_path: Path) -> tuple[Policy, str]
         try:
             export_policy(path, actor, mean, std, action_scale=config.task.action_scale,
                           w_max=float(params.w_max), u_hover=float(params.u_hover), preset=config.vehicle.preset,
-                          metadata={"train_preset": config.run.name, "seed": config.run.seed})
+                          metadata=config.policy_metadata())
         except (PolicyFileError, KeyError, ValueError) as err:
             raise EvalError(f"checkpoint {ckpt}: its actor cannot be exported as a policy: {err}") from err
         return Policy.load(path), f"{ckpt} (actor)"

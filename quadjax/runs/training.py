@@ -239,7 +239,7 @@ def _export(trainer, state, path: Path, extra: dict, actor_params: Any = None) -
     export_policy(path, actor_params, trainer.obs_mean, trainer.obs_std,
                   action_scale=trainer.env.config.action_scale, w_max=float(params.w_max),
                   u_hover=float(params.u_hover), preset=trainer.config.vehicle.preset,
-                  metadata={"train_preset": trainer.config.run.name, "seed": trainer.config.run.seed, **extra})
+                  metadata={**trainer.config.policy_metadata(), **extra})
 
 
 def train(config: TrainConfig | None = None, run_dir: str | Path | None = None, resume: bool = False,
