@@ -262,11 +262,14 @@ def test_case_scales_rotor_and_start():
 
 def test_run_cases_flies_each_case_with_its_own_rotor_and_start():
     policy = Policy.load(SHIPPED)
-    cases = [Case("hover", failed_rotor=2, start="upset"), Case("hover", failed_rotor=4), Case("hover")]
+    cases = [Case("hover", failed_rotor=2, start="upset"), Case("hover", failed_rotor=0), Case("hover")]
+    assert cases[1].label == "hover_nofailure"
     run = run_cases(numpy_controller(policy), cases, seeds=3, duration_s=0.5, record=3, failed_rotor=1)
-    assert list(run.record.failed_rotor) == [2] * 3 + [4] * 3 + [1] * 3
+    assert list(run.record.failed_rotor) == [2] * 3 + [0] * 3 + [1] * 3  # 0: no rotor fails, not the run's
     pwm0 = np.asarray(run.record.pwm)[0]
-    assert np.all(pwm0[0:3, 1] == 0) and np.all(pwm0[3:6, 3] == 0) and np.all(pwm0[6:9, 0] == 0)
+    assert np.all(pwm0[0:3, 1] == 0) and np.all(pwm0[3:6] > 0.5) and np.all(pwm0[6:9, 0] == 0)
+    with pytest.raises(ValueError, match=r"Case.failed_rotor must be 1..4 \(or 0: no failure; or None"):
+        Case("hover", failed_rotor=5)
     rates0 = np.abs(np.asarray(run.record.body_rates)[0])
     assert rates0[0:3].max() > 0.25 >= rates0[3:9].max()  # only the upset case starts beyond SPEC's rates
 

@@ -250,7 +250,7 @@ class Case:
     motor_tau_scale: float = 1.0
     k_yaw_scale: float = 1.0
     failed_rotor: int | None = None
-    """Rotor that fails at t = 0 (1..4); None: the one `run_cases` is given."""
+    """Rotor that fails at t = 0 (1..4; 0: none, a nominal flight); None: the one `run_cases` is given."""
     start: str = "spec"
     """State at the failure: "spec" (SPEC section 5 seeds) or "upset" (`randomization.UPSET_START`)."""
 
@@ -261,18 +261,20 @@ class Case:
         for name, _, _ in _SCALES:
             if not getattr(self, name) > 0:
                 raise ValueError(f"Case.{name} must be > 0, got {getattr(self, name)}")
-        check_rotor(self.failed_rotor, "Case.failed_rotor", or_else=(None, "the run's failed_rotor"))
+        if self.failed_rotor is not None:
+            check_rotor(self.failed_rotor, "Case.failed_rotor", or_else=(0, "no failure; or None: the run's"))
         if self.start not in STARTS:
             raise ValueError(f"Case.start must be one of {sorted(STARTS)}, got {self.start!r}")
 
     @property
     def label(self) -> str:
-        """Short unique name, e.g. `hover`, `saddle_wind2`, `hover_mass0.8`, `circle_xy_rotor3_upset`."""
+        """Short unique name, e.g. `hover`, `saddle_wind2`, `hover_mass0.8`, `circle_xy_rotor3_upset`,
+        `hover_nofailure`."""
         parts = [self.maneuver]
         if self.wind_level:
             parts.append(f"wind{self.wind_level:g}")
         if self.failed_rotor is not None:
-            parts.append(f"rotor{self.failed_rotor}")
+            parts.append(f"rotor{self.failed_rotor}" if self.failed_rotor else "nofailure")
         if self.start != "spec":
             parts.append(self.start)
         for name, _, tag in _SCALES:
@@ -360,7 +362,8 @@ def run_cases(controller: Controller | NumpyPolicy, cases: list[Case], seeds: in
     keys = seed_keys[np.tile(np.arange(seeds), n_cases)]
     rec_idx = jnp.asarray((np.arange(n_cases)[:, None] * seeds + np.arange(record)[None]).ravel(), jnp.int32)
 
-    rotors = jnp.asarray([c.failed_rotor or failed_rotor for c in cases], jnp.int32)[case_of]
+    rotors = jnp.asarray([failed_rotor if c.failed_rotor is None else c.failed_rotor for c in cases],
+                         jnp.int32)[case_of]
     starts = jax.tree.map(lambda *xs: jnp.asarray(np.asarray(xs, np.float32))[case_of],
                           *(STARTS[c.start] for c in cases))
 
