@@ -98,8 +98,9 @@ def fresh_clone_run(log: Path) -> dict:
         env["CI"] = "true"
         # The slowest tests in the log, to compare runs by (it changes only what pytest prints).
         env["PYTEST_ADDOPTS"] = (env.get("PYTEST_ADDOPTS", "") + " --durations=30").strip()
-        env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
-                                      if not p.startswith(str(Path(sys.prefix))))  # the system's python3, not ours
+        if sys.prefix != sys.base_prefix:  # run from a virtual environment: the clone's python3 is the system's
+            env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
+                                          if not p.startswith(sys.prefix))
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         with log.open("w") as out:
