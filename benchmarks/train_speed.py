@@ -127,8 +127,8 @@ def main() -> None:
         f"Preset: {args.preset} ({config.sac.num_envs} envs, {config.sac.updates_per_step} updates/step, "
         f"n-step {config.sac.n_step}, critic LayerNorm {config.sac.critic_layer_norm}, initial alpha "
         f"{config.sac.init_alpha:g}{members}; budget {budget}, then up to {config.refine.iterations} refinement steps; "
-        f"evaluations on {config.eval.envs} starts" + (f", a pass confirmed on {config.eval.confirm} x "
-                                                       f"{config.eval.envs} more" if config.eval.confirm else "")
+        f"evaluations on {config.eval.seeds} starts" + (f", a pass confirmed on {config.eval.confirm} x "
+                                                       f"{config.eval.seeds} more" if config.eval.confirm else "")
         + ")",
         "",
         "| seed | cold start to a passing policy (s) | whole command, its hover check included (s) "

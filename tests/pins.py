@@ -35,8 +35,8 @@ SHIPPED = ("paper_hover", "tracking", "robust")
 SHORT_RUN = {
     "sac.num_envs": 8, "sac.buffer_size": 800, "run.chunk_steps": 20, "sac.updates_per_step": 2,
     "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 40, "run.checkpoint_every": 1,
-    "eval.every": 1, "eval.envs": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
-    "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 4,
+    "eval.every": 1, "eval.seeds": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
+    "task.episode_length": 30, "run.tensorboard": False, "eval.duration": 6.0, "refine.iterations": 4,
     "refine.chunk": 2, "refine.eval_every": 1, "refine.envs": 4, "refine.horizon": 5, "refine.transient_envs": 2,
     "refine.transient_horizon": 5,
     # Every evaluated iterate also written to refine_policies/ (tests/test_refine.py reads them from

@@ -65,11 +65,11 @@ def test_the_vehicle_preset_is_one_flag_in_every_command(capsys):
 
 
 @pytest.mark.parametrize("command, shown, hidden", [
-    ("refine", ("--run.seed", "--task.wind-range", "--vehicle.preset", "--refine.lr", "--eval.envs",
+    ("refine", ("--run.seed", "--task.wind-range", "--vehicle.preset", "--refine.lr", "--eval.seeds",
                 "--eval.stop-on-pass", "the paper_hover preset's values"),
      ("--sac.", "--run.total-steps", "--run.tensorboard", "--run.cpu-devices", "--eval.every", "--run.num-seeds",
       "--run.population-split")),
-    ("distill", ("--distill.lr", "--task.wind-range", "--vehicle.preset", "--eval.envs", "--eval.seconds",
+    ("distill", ("--distill.lr", "--task.wind-range", "--vehicle.preset", "--eval.seeds", "--eval.duration",
                  "the any_rotor_hover preset's values"),
      ("--sac.", "--refine.", "--run.", "--eval.every", "--eval.stop-on-pass", "--eval.pass-rmse")),
 ])
@@ -92,11 +92,11 @@ def test_a_group_offered_in_part_sets_its_fields_and_keeps_the_others(capsys):
     from quadjax.cli._tyro import parse_options
 
     start = load_preset("quick")
-    only = {"run": ("seed",), "eval": ("envs", "seconds")}
-    config, _ = parse_options(start, ["--run.seed", "7", "--eval.envs", "8"], "prog", "", ("run", "eval"), only=only)
-    assert (config.run.seed, config.eval.envs) == (7, 8)
+    only = {"run": ("seed",), "eval": ("seeds", "duration")}
+    config, _ = parse_options(start, ["--run.seed", "7", "--eval.seeds", "8"], "prog", "", ("run", "eval"), only=only)
+    assert (config.run.seed, config.eval.seeds) == (7, 8)
     assert dataclasses.replace(config.run, seed=start.run.seed) == start.run
-    assert dataclasses.replace(config.eval, envs=start.eval.envs) == start.eval
+    assert dataclasses.replace(config.eval, seeds=start.eval.seeds) == start.eval
     with pytest.raises(SystemExit) as stop:
         parse_options(start, ["--run.total-steps", "5"], "prog", "", ("run", "eval"), only=only)
     assert stop.value.code == 2 and "total-steps" in capsys.readouterr().err

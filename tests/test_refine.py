@@ -257,7 +257,7 @@ def test_a_refinement_that_blows_up_stops_and_keeps_its_best_evaluation(hover, t
     # of the refiner's programs, so `refine_run` runs the chunk the tests above compiled (JAX's
     # persistent compilation cache); a small evaluation keeps the new program small.
     config = hover.config.replace(**{"refine.lr": 1e38, "refine.eval_every": 1, "eval.stop_on_pass": False,
-                                     "eval.envs": 2, "eval.seconds": 6.0})
+                                     "eval.seeds": 2, "eval.duration": 6.0})
     trainer = make_trainer(config)
     with pytest.raises(TrainingDiverged, match=r"refinement became non-finite .* holds its best evaluation"):
         refine_run(trainer, tmp_path, hover.actor, progress=False, iterations=20)

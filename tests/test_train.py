@@ -31,8 +31,8 @@ from quadjax.runs.training import TrainingDiverged, progress_bar_class, refine_r
 
 TINY = {"sac.num_envs": 8, "sac.buffer_size": 8 * 100, "run.chunk_steps": 20, "sac.updates_per_step": 2,
         "sac.batch_size": 16, "sac.learning_starts": 10, "run.total_steps": 80, "run.checkpoint_every": 1,
-        "eval.every": 2, "eval.envs": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
-        "task.episode_length": 30, "run.tensorboard": False, "eval.seconds": 6.0, "refine.iterations": 0,
+        "eval.every": 2, "eval.seeds": 2, "sac.actor_hidden": (16, 16), "sac.critic_hidden": (16, 16, 16),
+        "task.episode_length": 30, "run.tensorboard": False, "eval.duration": 6.0, "refine.iterations": 0,
         "run.num_seeds": 1, "run.cpu_devices": 1}  # one seed on one device (the preset trains two, a core each)
 
 
@@ -98,7 +98,7 @@ def test_invalid_config_fails_before_compiling(changes, field):
     ("refine.envs", 0, "refine.envs must be an integer >= 1, got 0"),
     ("refine.lr", -1.0, "refine.lr must be finite and > 0"),
     ("eval.trajectory", "loop", "eval.trajectory must be one of"),
-    ("eval.seconds", 4.0, "eval.seconds must be > 5 (s)"),
+    ("eval.duration", 4.0, "eval.duration must be > 5 (s)"),
     ("eval.confirm", -1, "eval.confirm must be an integer >= 0, got -1"),
     ("run.population_split", "seeds", "run.population_split must be one of ('envs', 'members')"),
     ("task.episode_length", None, "task.episode_length must be an integer >= 1 for training"),
@@ -192,6 +192,38 @@ def test_old_flat_config_json_reads_into_the_same_nested_config(tmp_path):
     (tmp_path / "mixed.json").write_text(json.dumps({"sac": {}, "num_envs": 8}))
     with pytest.raises(ValueError, match=r"old flat names among the groups: \{'num_envs': 'sac.num_envs'\}"):
         TrainConfig.load(tmp_path / "mixed.json")
+
+
+
+def test_renamed_fields_read_by_their_old_names_and_point_overrides_to_the_new(tmp_path, capsys):
+    """eval.envs / eval.seconds became eval.seeds / eval.duration (quadjax.eval's names): a saved
+    config.json or preset file with the old names reads as the same config; an override or a
+    command-line flag by an old name is refused with the new name; both names at once are refused."""
+    import json
+
+    from quadjax.agents.config import RENAMED_FIELDS
+    from quadjax.cli._tyro import refuse_renamed
+
+    assert RENAMED_FIELDS == {"eval.envs": "eval.seeds", "eval.seconds": "eval.duration"}
+    config = load_preset("quick").replace(**{"eval.seeds": 8, "eval.duration": 12.0})
+    old = config.to_dict()
+    old["eval"]["envs"], old["eval"]["seconds"] = old["eval"].pop("seeds"), old["eval"].pop("duration")
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert TrainConfig.load(tmp_path / "config.json") == config
+    (tmp_path / "old.toml").write_text("[eval]\nenvs = 8\nseconds = 12.0\n")
+    assert main(["--config", str(tmp_path / "old.toml"), "--dry-run"]) == 0
+    shown = json.loads(capsys.readouterr().out)["eval"]
+    assert (shown["seeds"], shown["duration"]) == (8, 12.0) and "envs" not in shown
+    (tmp_path / "both.json").write_text(json.dumps({"eval": {"envs": 8, "seeds": 8}}))
+    with pytest.raises(ValueError, match=r"eval\.seeds is given twice \(once by its old name\)"):
+        TrainConfig.load(tmp_path / "both.json")
+    with pytest.raises(ValueError, match=r"unknown TrainConfig field 'eval\.envs'; it is now 'eval\.seeds'"):
+        config.replace(**{"eval.envs": 8})
+    for flag, new in (("--eval.envs", "--eval.seeds"), ("--eval.seconds=12", "--eval.duration")):
+        with pytest.raises(ValueError, match=rf"^{flag.split('=')[0]} is now {new}$"):
+            refuse_renamed(["--run.seed", "1", flag])
+    assert main(["--eval.envs", "8", "--dry-run"]) == 2
+    assert "error: --eval.envs is now --eval.seeds" in capsys.readouterr().err
 
 
 def test_saved_config_round_trips_through_the_cli(tmp_path, monkeypatch):

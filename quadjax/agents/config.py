@@ -14,7 +14,8 @@ checks across concerns.
 `config.with_overrides({...})`) overrides fields by dotted path; derived values are
 properties, never written back. `save`/`load` write and read a run's nested `config.json`;
 `load` and `from_dict` also read the flat config.json of runs made before the split
-(`LEGACY_FIELDS` maps each old flat name to its dotted path).
+(`LEGACY_FIELDS` maps each old flat name to its dotted path) and the names of fields renamed
+since (`RENAMED_FIELDS`).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ from quadjax.sim.trajectories import TRAJECTORY_NAMES
 from quadjax.task.env import EnvConfig
 
 __all__ = ["TrainConfig", "RunConfig", "VehicleConfig", "SACConfig", "RefineConfig", "EvalConfig",
-           "TRAIN_TASK", "LEGACY_FIELDS", "flat_to_dotted", "load_preset", "list_presets", "preset_dir",
-           "DEFAULT_PRESET"]
+           "TRAIN_TASK", "LEGACY_FIELDS", "RENAMED_FIELDS", "flat_to_dotted", "load_preset", "list_presets",
+           "preset_dir", "DEFAULT_PRESET"]
 
 DEFAULT_PRESET = "paper_hover"
 PopulationSplit = Literal["envs", "members"]
@@ -389,13 +390,14 @@ class EvalConfig:
 
     every: int = 4
     """Chunks between evaluations; 0: never."""
-    envs: int = 32
-    """Seeds per evaluation."""
+    seeds: int = 32
+    """Seeds per evaluation (SPEC section 5 starts, one flight each), as `quadjax.eval --seeds`."""
     trajectory: str = "hover"
     """Goal of the evaluation flights (a SPEC maneuver or "random": unseen random
     paths, for tracking presets); best_policy.npz is chosen by these flights."""
-    seconds: float = 40.0
-    """Length of each evaluation flight (s); rmse over t >= 5 s, as the hover check."""
+    duration: float = 40.0
+    """Length of each evaluation flight (s), as `quadjax.eval --duration`; rmse over t >= 5 s,
+    as the hover check."""
     pass_rmse: float = 0.1
     """An evaluation passes with no crash and a worst-seed rmse at most this (m): the hover
     check's rule (`quadjax.rollout.evaluation.hover_check`)."""
@@ -404,16 +406,16 @@ class EvalConfig:
     and the refinement after it at its first passing evaluation (or at refine.iterations)."""
     confirm: int = 0
     """With stop_on_pass: a passing evaluation flies its policy again on this many more sets of
-    `envs` new starts, and stops the run only if it passes all of them (its figures are those of
+    `seeds` new starts, and stops the run only if it passes all of them (its figures are those of
     every start flown, `eval_starts`); a pass on few starts can be luck. 0: no second look."""
 
     def validate(self) -> EvalConfig:
         """Check these fields; returns self."""
         need = _Check(self, "eval")
         need.ints(("every", "confirm"), 0)
-        need.ints(("envs",), 1)
+        need.ints(("seeds",), 1)
         need(self.trajectory in TRAJECTORY_NAMES, "trajectory", f"must be one of {list(TRAJECTORY_NAMES)}")
-        need(_is_number(self.seconds) and math.isfinite(self.seconds) and self.seconds > 5.0, "seconds",
+        need(_is_number(self.duration) and math.isfinite(self.duration) and self.duration > 5.0, "duration",
              "must be > 5 (s)")
         need.positive(("pass_rmse",))
         need(isinstance(self.stop_on_pass, bool), "stop_on_pass", "must be true or false")
@@ -423,7 +425,8 @@ class EvalConfig:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run needs, one config per concern. Times are in vectorised env
-    steps (one step of every parallel env) unless a name says otherwise."""
+    steps (one step of every parallel env) unless a name (`_s`, `_deg`) or docstring says
+    otherwise (`eval.duration`: seconds)."""
 
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     """The run: name, seed, output folder, warm start, length, checkpoints and logging."""
@@ -467,7 +470,8 @@ class TrainConfig:
             group, dot, name = key.partition(".")
             cls = _GROUPS.get(group)
             if cls is None or (dot and name not in cls.__dataclass_fields__):
-                hint = f"; it is now {LEGACY_FIELDS[key]!r}" if key in LEGACY_FIELDS else ""
+                now = RENAMED_FIELDS.get(key, LEGACY_FIELDS.get(key))
+                hint = f"; it is now {now!r}" if now else ""
                 known = ", ".join(cls.__dataclass_fields__) if cls is not None else ", ".join(_GROUPS)
                 raise ValueError(f"unknown TrainConfig field {key!r}{hint} "
                                  f"({group if cls is not None else 'TrainConfig'} has: {known})")
@@ -517,7 +521,7 @@ class TrainConfig:
                                  f"run.population_split = 'members', got {self.run.num_seeds!r}")
             return self
         for field, value in (("sac.num_envs", self.sac.num_envs), ("sac.batch_size", self.sac.batch_size),
-                             ("eval.envs", self.eval.envs)):
+                             ("eval.seeds", self.eval.seeds)):
             if value % num_devices:
                 raise ValueError(f"{field} must be divisible by the {num_devices} devices, got {value!r}")
         return self
@@ -535,7 +539,8 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> TrainConfig:
         """The config with these fields set on the defaults: nested ({"sac": {"num_envs": 512}})
-        or, from a run made before the split, flat ({"num_envs": 512}: `LEGACY_FIELDS`).
+        or, from a run made before the split, flat ({"num_envs": 512}: `LEGACY_FIELDS`); a
+        renamed field's old name is read as today's (`RENAMED_FIELDS`: {"eval": {"envs": 32}}).
         Unknown names are an error naming the field."""
         unknown = [key for key in values if key not in _GROUPS]
         if unknown and (len(unknown) < len(values) or any(isinstance(values[k], Mapping) for k in unknown)):
@@ -549,7 +554,11 @@ class TrainConfig:
             if not isinstance(fields, Mapping):
                 raise ValueError(f"TrainConfig.{group} must be a table of {_GROUPS[group].__name__} fields, "
                                  f"got {fields!r}")
-            dotted.update({f"{group}.{name}": value for name, value in fields.items()})
+            for name, value in fields.items():
+                path = RENAMED_FIELDS.get(f"{group}.{name}", f"{group}.{name}")
+                if path in dotted:
+                    raise ValueError(f"{path} is given twice (once by its old name)")
+                dotted[path] = value
         return cls().with_overrides(dotted)
 
     def save(self, path: str | Path) -> None:
@@ -586,9 +595,15 @@ LEGACY_FIELDS: dict[str, str] = {
                                                        "focus_fraction")},
     **{name: f"sac.{name}" for name in SACConfig.__dataclass_fields__},
     **{f"refine_{name}": f"refine.{name}" for name in RefineConfig.__dataclass_fields__},
-    **{f"eval_{name}": f"eval.{name}" for name in EvalConfig.__dataclass_fields__},
+    **{f"eval_{name}": f"eval.{name}" for name in ("every", "trajectory", "pass_rmse", "stop_on_pass", "confirm")},
+    "eval_envs": "eval.seeds", "eval_seconds": "eval.duration",
 }
 """The flat TrainConfig field names of runs made before the split -> their dotted paths."""
+
+RENAMED_FIELDS: dict[str, str] = {"eval.envs": "eval.seeds", "eval.seconds": "eval.duration"}
+"""Fields renamed since the split (old dotted path -> today's): a saved config.json or preset
+with an old name is read as the new one, and an override by an old name is pointed to it.
+The evaluation's fields took the names `python -m quadjax.eval` gives the same things."""
 
 
 def flat_to_dotted(values: Mapping[str, Any]) -> dict[str, Any]:

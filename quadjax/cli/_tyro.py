@@ -19,9 +19,9 @@ from typing import Annotated, Any, TypeVar
 import tyro
 import tyro._docstrings
 
-from quadjax.agents.config import TrainConfig
+from quadjax.agents.config import RENAMED_FIELDS, TrainConfig
 
-__all__ = ["description", "parse", "describe", "parse_config", "parse_options", "VehiclePreset"]
+__all__ = ["description", "parse", "describe", "parse_config", "parse_options", "refuse_renamed", "VehiclePreset"]
 
 T = TypeVar("T")
 
@@ -81,6 +81,16 @@ def describe(parser: argparse.ArgumentParser, summary: str, start: str) -> str:
             f"shown are {start}'s values. Tuples as separate words, booleans as --x / --no-x.")
 
 
+def refuse_renamed(rest: Sequence[str]) -> None:
+    """Raise ValueError for a flag by a renamed field's old name (`--eval.envs`), naming its new
+    one (`RENAMED_FIELDS`): tyro would only say it does not know the flag."""
+    for arg in rest:
+        flag = arg.split("=", 1)[0]
+        old = flag[2:].replace("-", "_") if flag.startswith("--") else ""
+        if old in RENAMED_FIELDS:
+            raise ValueError(f"{flag} is now --{RENAMED_FIELDS[old].replace('_', '-')}")
+
+
 def parse_config(default: TrainConfig, rest: list[str], prog: str, description: str,
                  groups: Sequence[str] | None = None, num_processes: int = 1,
                  only: Mapping[str, Sequence[str]] | None = None) -> TrainConfig:
@@ -90,7 +100,9 @@ def parse_config(default: TrainConfig, rest: list[str], prog: str, description: 
     "refine"), for a command that uses only them, and `only` to some fields of a group
     (`parse_options`); None offers every field. A flag tyro
     cannot read ends the command with status 2 (tyro's own message); a value that fails
-    `validate` raises ValueError naming the field."""
+    `validate` raises ValueError naming the field, and a renamed field's old flag one naming
+    its new flag."""
+    refuse_renamed(rest)
     if groups is None:
         config = _cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
         return config.validate(num_processes=num_processes)
@@ -119,8 +131,9 @@ def parse_options(default: TrainConfig, rest: list[str], prog: str, description:
     parsed `extra` options). `extra` maps an option group's name to its default dataclass
     (`{"distill": DistillConfig()}`, read as `--distill.FIELD`); the groups not named keep
     `default`'s values and are not offered. `only` maps a group to the fields of it offered
-    (`{"eval": ("envs", "seconds")}`), for a command that reads no others; every field where
-    a group is not in it."""
+    (`{"eval": ("seeds", "duration")}`), for a command that reads no others; every field where
+    a group is not in it. A renamed field's old flag raises ValueError (`refuse_renamed`)."""
+    refuse_renamed(rest)
     extra, only = dict(extra or {}), dict(only or {})
     values = {**extra, **{group: getattr(default, group) for group in groups}}
     values.update({group: _fields_of(values[group], names) for group, names in only.items()})

@@ -45,7 +45,7 @@ PROG = "python -m quadjax distill"
 GROUPS = ("task", "vehicle", "eval")
 """The preset's concerns the command line offers: what the student flies and how it is evaluated
 (its observation scaling stays the preset's; its widths are distill.student_hidden)."""
-FIELDS = {"eval": ("envs", "trajectory", "seconds")}
+FIELDS = {"eval": ("seeds", "trajectory", "duration")}
 """Of the evaluation, what the student's one evaluation reads (no schedule, no pass or stop)."""
 
 

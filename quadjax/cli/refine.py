@@ -44,7 +44,7 @@ PROG = "python -m quadjax refine"
 GROUPS = ("run", "task", "vehicle", "refine", "eval")
 """The config's concerns refinement reads, and so the ones its command line offers."""
 FIELDS = {"run": ("name", "seed", "run_root"),
-          "eval": ("envs", "trajectory", "seconds", "pass_rmse", "stop_on_pass", "confirm")}
+          "eval": ("seeds", "trajectory", "duration", "pass_rmse", "stop_on_pass", "confirm")}
 """Of those, the groups it reads only in part: the fields it offers of them (SAC's length,
 checkpoints, logging, populations, CPU split and evaluation schedule are the training command's:
 a refinement is one learner's)."""

@@ -285,8 +285,8 @@ def summary(run_dir: Path) -> str:
     if "meta_eval_crashes" in meta:
         crashes, worst = float(meta["meta_eval_crashes"]), float(meta["meta_eval_rmse_worst"])
         verdict = "passes" if crashes == 0 and worst <= config.eval.pass_rmse else "does NOT pass"
-        starts = int(float(meta.get("meta_eval_starts", config.eval.envs)))
-        where = f"{starts} {config.eval.trajectory} starts, {config.eval.seconds:g} s"
+        starts = int(float(meta.get("meta_eval_starts", config.eval.seeds)))
+        where = f"{starts} {config.eval.trajectory} starts, {config.eval.duration:g} s"
         lines.append(f"  its evaluation ({where}): "
                      f"{crashes:g} crashes, worst rmse {worst:.3f} m, mean {float(meta['meta_eval_rmse_mean']):.3f} m: "
                      f"{verdict} (no crash, worst <= {config.eval.pass_rmse:g} m)")

@@ -204,14 +204,14 @@ def _confirm(evaluate: Callable[[jax.Array], dict], key: jax.Array, row: dict, c
     """eval.confirm's second look: when `row`'s evaluation passes (and eval.stop_on_pass would stop
     there), fly `evaluate(key)` on eval.confirm more sets of new starts and make `row`'s figures
     those of every start flown (`eval_starts`). `collective`: every process flies them (process 0 decides)."""
-    row["eval_starts"] = config.eval.envs
+    row["eval_starts"] = config.eval.seeds
     if not (config.eval.stop_on_pass and config.eval.confirm):
         return
     if not (distributed.agree(passes(row, config)) if collective else passes(row, config)):
         return
     more = [evaluate(jax.random.fold_in(key, i + 1)) for i in range(config.eval.confirm)]
     row.update(pool_evaluations([{k: row[k] for k in more[0]}, *more]))
-    row["eval_starts"] = config.eval.envs * (1 + config.eval.confirm)
+    row["eval_starts"] = config.eval.seeds * (1 + config.eval.confirm)
 
 
 def _member_evaluator(trainer, state, member: int) -> Callable[[jax.Array], dict]:

@@ -12,7 +12,7 @@ device mesh) and returns a `Trainer` with three pure, jitted functions:
   program, not constants, so runs that differ only in them, or in the run's bookkeeping,
   share one traced and compiled program (`program_config`);
 - `evaluate(actor_params, key) -> dict`: deterministic hover runs (SPEC seeds,
-  `config.eval.seconds` long, flown by `quadjax.rollout.engine.fly`) with the hover
+  `config.eval.duration` long, flown by `quadjax.rollout.engine.fly`) with the hover
   check's rmse (`make_evaluator`, which also evaluates actors that another learner
   trains, such as a distilled student).
 
@@ -277,7 +277,7 @@ def program_config(config: TrainConfig) -> TrainConfig:
                               alpha_lr=sac_defaults.alpha_lr,
                               learning_starts=config.sac.learning_starts if decays else sac_defaults.learning_starts,
                               actor_average=0.5 if config.sac.actor_average > 0 else 0.0)  # whether one is kept
-    evaluation = dataclasses.replace(EvalConfig(), envs=config.eval.envs, seconds=config.eval.seconds,
+    evaluation = dataclasses.replace(EvalConfig(), seeds=config.eval.seeds, duration=config.eval.duration,
                                      trajectory=config.eval.trajectory)
     return dataclasses.replace(config, run=run, sac=sac, eval=evaluation, refine=RefineConfig())
 
@@ -541,16 +541,16 @@ def _built_trainer(config: TrainConfig, devices: tuple) -> Trainer:
 
 def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs_mean: jax.Array, obs_std: jax.Array,
                    population: int = 1, mesh: Mesh | None = None) -> Callable[[Any, jax.Array], dict]:
-    """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.envs`
+    """The jitted `evaluate(actor_params, key) -> dict` of `Trainer`: `config.eval.seeds`
     deterministic flights of `actor` (observations scaled by `obs_mean`, `obs_std`), one
-    episode each, `config.eval.seconds` long, from the SPEC section 5 seeds with `env`'s
+    episode each, `config.eval.duration` long, from the SPEC section 5 seeds with `env`'s
     rotors, wind and vehicles (its `randomize_params`) and `config.eval.trajectory`'s goal,
     flown by `quadjax.rollout.engine.fly`; returns, by name, the mean return (`eval_return`),
     the crashes (`eval_crashes`) and the mean and worst rmse over t >= 5 s (`eval_rmse_mean`,
     `eval_rmse_worst`; inf for a crashed flight). With `population` > 1 the actor parameters have a
     leading member axis and each figure is one per member, every member flying the same starts;
     with a `mesh` of MEMBERS, each device flies its own members."""
-    eval_steps = int(round(config.eval.seconds / float(env.params.dt)))
+    eval_steps = int(round(config.eval.duration / float(env.params.dt)))
     # Evaluations start from the SPEC section 5 seeds, with the training task's rotors, wind and vehicles.
     spec = SPEC_START
     eval_config = dataclasses.replace(config.task, episode_length=eval_steps, trajectories=(config.eval.trajectory,),
@@ -560,7 +560,7 @@ def make_evaluator(config: TrainConfig, env: QuadrotorEnv, actor: sac.Actor, obs
     window = (_first_step_at(HOLD_TIME, float(env.params.dt)), eval_steps)
 
     def evaluate(actor_params, key: jax.Array) -> dict:
-        states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval.envs))
+        states = jax.vmap(eval_env.reset)(jax.random.split(key, config.eval.seeds))
         controller = jax_controller(lambda obs, _: deterministic_action(actor, actor_params, obs, obs_mean, obs_std))
         acc = fly(eval_env, controller, states, eval_steps, window=window, window_error="distance",
                   freeze=False).accumulators
