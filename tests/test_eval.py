@@ -181,16 +181,6 @@ def test_run_maneuver_names_bad_arguments():
         run_maneuver(str(SHIPPED), "hover")
 
 
-def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
-    """rmse is taken over t >= 5 s: a 3 s flight must not report a perfect 0 (nor pass the hover check)."""
-    policy = Policy.load(SHIPPED)
-    with pytest.warns(UserWarning, match="the flight ends at 3 s, before the metric window opens at 5 s"):
-        check = hover_check(policy, seeds=2, duration_s=3.0)
-    assert np.isnan(check["rmse_worst"]) and np.isnan(check["max_err_worst"]) and not check["passed"]
-    run = run_cases(numpy_controller(policy), [Case("hover")], seeds=2, duration_s=3.0, record=0)
-    assert np.all(np.isnan(run.per_seed["rmse"])) and np.isnan(run.metrics[0]["rmse_worst"])
-
-
 def test_numpy_policies_share_one_compiled_flight_and_each_flies_its_own():
     """A flight with a NumPy policy (a host callback, which JAX's persistent cache never keeps) is
     compiled once per task and size: another policy flies the same program, with its own actions."""
@@ -228,6 +218,17 @@ def test_an_error_of_a_numpy_policy_mid_flight_comes_out_as_itself():
         run_maneuver(lambda obs: np.zeros((len(obs), 3)), "hover", 2, duration_s=3.0)
     with pytest.raises(ZeroDivisionError, match="policy bug"):
         run_cases(broken, [Case("hover"), Case("circle_xy", 1.0)], seeds=2, duration_s=3.0)
+
+
+def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
+    """rmse is taken over t >= 5 s: a 3 s flight must not report a perfect 0 (nor pass the hover check).
+    (The sizes of the tests above: their compiled flights fly these.)"""
+    policy = Policy.load(SHIPPED)
+    with pytest.warns(UserWarning, match="the flight ends at 3 s, before the metric window opens at 5 s"):
+        check = hover_check(policy, seeds=2, duration_s=3.0)
+    assert np.isnan(check["rmse_worst"]) and np.isnan(check["max_err_worst"]) and not check["passed"]
+    run = run_cases(numpy_controller(policy), [Case("hover"), Case("circle_xy", 1.0)], seeds=2, duration_s=3.0)
+    assert np.all(np.isnan(run.per_seed["rmse"])) and all(np.isnan(m["rmse_worst"]) for m in run.metrics)
 
 
 def test_a_policy_or_a_controller_given_to_the_other_entry_point_is_named():
