@@ -159,28 +159,6 @@ def test_cli_errors(tmp_path, capsys):
     assert "region to rewrite" in capsys.readouterr().err
 
 
-def test_run_maneuver_names_bad_arguments():
-    policy = Policy.load(SHIPPED)
-    for kwargs, message in ((dict(seeds=0), "seeds must be an integer >= 1"),
-                            (dict(seeds=1.5), "seeds must be an integer >= 1"),
-                            (dict(failed_rotor=5), "failed_rotor must be 1..4"),
-                            (dict(wind_level=-1.0), "wind_level must be finite and >= 0"),
-                            (dict(wind_level=float("inf")), "wind_level must be finite and >= 0"),
-                            (dict(duration_s=0.001), "duration_s must be finite and at least one control step"),
-                            (dict(duration_s=float("inf")), "duration_s must be finite")):
-        with pytest.raises(ValueError, match=message):
-            run_maneuver(policy, "hover", **kwargs)
-    # a 0-d array is a number: 0.05 s, the start and 5 steps
-    assert run_maneuver(policy, "hover", 1, duration_s=np.asarray(0.05)).pwm.shape[0] == 6
-    for duration in (0.001, float("inf"), float("nan"), "10"):
-        with pytest.raises(ValueError, match="duration_s must be finite and at least one control step"):
-            run_cases(numpy_controller(policy), [Case("hover")], seeds=1, duration_s=duration)
-    with pytest.raises(ValueError, match=r"failed_rotor must be 1\.\.4 \(or 0: no failure\), got 5"):
-        run_cases(numpy_controller(policy), [Case("hover")], seeds=1, failed_rotor=5)
-    with pytest.raises(TypeError, match="Policy.load"):
-        run_maneuver(str(SHIPPED), "hover")
-
-
 def test_numpy_policies_share_one_compiled_flight_and_each_flies_its_own():
     """A flight with a NumPy policy (a host callback, which JAX's persistent cache never keeps) is
     compiled once per task and size: another policy flies the same program, with its own actions."""
@@ -218,6 +196,28 @@ def test_an_error_of_a_numpy_policy_mid_flight_comes_out_as_itself():
         run_maneuver(lambda obs: np.zeros((len(obs), 3)), "hover", 2, duration_s=3.0)
     with pytest.raises(ZeroDivisionError, match="policy bug"):
         run_cases(broken, [Case("hover"), Case("circle_xy", 1.0)], seeds=2, duration_s=3.0)
+
+
+def test_run_maneuver_names_bad_arguments():
+    policy = Policy.load(SHIPPED)
+    for kwargs, message in ((dict(seeds=0), "seeds must be an integer >= 1"),
+                            (dict(seeds=1.5), "seeds must be an integer >= 1"),
+                            (dict(failed_rotor=5), "failed_rotor must be 1..4"),
+                            (dict(wind_level=-1.0), "wind_level must be finite and >= 0"),
+                            (dict(wind_level=float("inf")), "wind_level must be finite and >= 0"),
+                            (dict(duration_s=0.001), "duration_s must be finite and at least one control step"),
+                            (dict(duration_s=float("inf")), "duration_s must be finite")):
+        with pytest.raises(ValueError, match=message):
+            run_maneuver(policy, "hover", **kwargs)
+    # a 0-d array is a number: 3 s, the start and 300 steps (the shared flight's sizes, compiled above)
+    assert run_maneuver(policy, "hover", 2, duration_s=np.asarray(3.0)).pwm.shape[0] == 301
+    for duration in (0.001, float("inf"), float("nan"), "10"):
+        with pytest.raises(ValueError, match="duration_s must be finite and at least one control step"):
+            run_cases(numpy_controller(policy), [Case("hover")], seeds=1, duration_s=duration)
+    with pytest.raises(ValueError, match=r"failed_rotor must be 1\.\.4 \(or 0: no failure\), got 5"):
+        run_cases(numpy_controller(policy), [Case("hover")], seeds=1, failed_rotor=5)
+    with pytest.raises(TypeError, match="Policy.load"):
+        run_maneuver(str(SHIPPED), "hover")
 
 
 def test_a_flight_that_ends_before_the_metric_window_has_no_metrics():
