@@ -1,5 +1,6 @@
 """The `quadjax` command: every command it lists has a module with `main`, bad input exits 2, and the
-training commands the docs show are accepted as written."""
+commands the docs show are accepted as written (the training commands with `--dry-run`, the other
+tools' options as each tool reads them)."""
 
 import dataclasses
 import importlib
@@ -102,34 +103,94 @@ def test_a_group_offered_in_part_sets_its_fields_and_keeps_the_others(capsys):
     assert stop.value.code == 2 and "total-steps" in capsys.readouterr().err
 
 
-# -- The training commands the docs show --------------------------------------------------------
+# -- The commands the docs show --------------------------------------------------------------
 ROOT = Path(__file__).resolve().parents[1]
-DOCUMENTED = ["README.md", "docs/*.md", "policies/*.md", "quadjax/cli/train.py", "train/pipelines/*.toml"]
-"""Where a user copies a `python -m quadjax.train` command from."""
+DOCUMENTED = ["README.md", "docs/*.md", "policies/*.md", "quadjax/cli/*.py", "train/pipelines/*.toml",
+              "experiments/*/README.md"]
+"""Where a user copies a command from."""
 PLACEHOLDERS = {"RUN_DIR/config.json": "experiments/tracking/tracking.config.json",
-                "RUN_DIR": "policies/tracking.networks.msgpack", "NAME": "robust"}
-"""A documented placeholder and a file of the repository that stands in for it (a saved config;
-a checkpoint of networks; a pipeline preset)."""
-TRAIN_COMMAND = re.compile(r"python -m quadjax\.train((?:[ \t]+[^\s`|#][^\s`|]*)*)")
+                "RUN_DIR": "policies/tracking.networks.msgpack", "NAME": "robust", "FILE": "policies/paper_hover.npz",
+                "FILE_OR_RUN": "policies/paper_hover.npz", "N": "1"}
+"""A documented placeholder and a file of the repository (or a value) that stands in for it (a saved
+config; a checkpoint of networks; a pipeline preset; a policy; a seed)."""
+_ARGS = r"((?:[ \t]+[^\s`|#\"'][^\s`|\"']*)*)"
+TRAIN_COMMAND = re.compile(r"python -m quadjax\.train" + _ARGS)
+TOOL_COMMAND = re.compile(r"python -m quadjax[. ](eval|scenarios|render|refine|distill|mjcf)\b" + _ARGS)
+"""`python -m quadjax.eval ...` or `python -m quadjax eval ...` (and the other tools): tool, arguments."""
+STAND_INS = {"eval": {"--policy": "policies/paper_hover.npz"}, "scenarios": {"--policy": "policies/robust.npz"},
+             "render": {"--policy": "baseline", "--out": "flight.gif"}}
+"""The required options of a tool and a value for each, for a mention that leaves them out (the
+docs' `python -m quadjax.eval --seed N` names a flag, not a whole command)."""
 
 
-def _documented_training_commands() -> list[tuple[str, list[str]]]:
-    """(file, arguments) of every `python -m quadjax.train ...` in the docs, continuation lines
-    joined, a trailing comment or the end of its code span ending it."""
+def _documented_commands(pattern: re.Pattern) -> list[tuple[str, str, list[str]]]:
+    """(file, tool, arguments) of every command matching `pattern` in the docs (a `TOOL_COMMAND`
+    names its tool in its first group; a `TRAIN_COMMAND` is "train"), continuation lines joined,
+    a trailing comment or the end of its code span or string ending it."""
     found = []
-    for pattern in DOCUMENTED:
-        for path in sorted(ROOT.glob(pattern)):
+    for glob in DOCUMENTED:
+        for path in sorted(ROOT.glob(glob)):
             text = re.sub(r"\\{1,2}\n\s*", " ", path.read_text())
             shell = dict(re.findall(r'^([A-Z][A-Z_]*)="([^"]*)"', text, re.MULTILINE))  # ONE="--run.num-seeds 1"
-            for match in TRAIN_COMMAND.finditer(text):
+            for match in pattern.finditer(text):
+                tool, words = ("train", match.group(1)) if pattern.groups == 1 else match.groups()
                 args = []
-                for arg in shlex.split(match.group(1)):
+                for arg in shlex.split(words):
                     if arg.startswith("$") and arg[1:] in shell:
                         args += shlex.split(shell[arg[1:]])
                     elif arg != "&":  # started in the background beside the next command
                         args.append(PLACEHOLDERS.get(arg, arg))
-                found.append((str(path.relative_to(ROOT)), args))
+                found.append((str(path.relative_to(ROOT)), tool, args))
     return found
+
+
+def _documented_training_commands() -> list[tuple[str, list[str]]]:
+    """(file, arguments) of every `python -m quadjax.train ...` in the docs."""
+    return [(where, args) for where, _, args in _documented_commands(TRAIN_COMMAND)]
+
+
+def _read_options(tool: str, args: list[str]) -> None:
+    """Read a documented command's options as `tool` reads them, without running it: its own
+    options, then the config fields it offers (on the preset the command names, else its
+    default; refine's start from a run or file is stood in for by that preset)."""
+    from quadjax.agents.config import DEFAULT_PRESET, load_preset
+    from quadjax.agents.distill import DistillConfig
+    from quadjax.cli import distill, refine
+    from quadjax.cli._tyro import parse, parse_options
+
+    if tool in ("refine", "distill"):
+        module = refine if tool == "refine" else distill
+        known, rest = module.build_parser().parse_known_args(args)
+        start = load_preset(known.preset or (DEFAULT_PRESET if tool == "refine" else "any_rotor_hover"))
+        extra = {"distill": DistillConfig()} if tool == "distill" else None
+        parse_options(start, rest, module.PROG, "", module.GROUPS, extra, only=module.FIELDS)
+    else:
+        module = importlib.import_module(f"quadjax.cli.{tool}")
+        given = {arg.split("=")[0] for arg in args}
+        stand_ins = [word for flag, value in STAND_INS.get(tool, {}).items() if flag not in given
+                     for word in (flag, value)]
+        parse(module.Args, [*args, *stand_ins], module.PROG, module.__doc__)
+
+
+def test_the_documented_commands_of_the_other_tools_read_their_options(capsys):
+    """Every eval, scenarios, render, refine and distill command the docs show is read
+    without an error (its flags, their values, its preset and the config's rules): a renamed
+    or mistyped flag in the docs fails here. Left out: `--help` (it prints and exits), a bare name
+    (no options: a mention, not a command) and a template of the code (`{run_dir}`)."""
+    commands = [c for c in _documented_commands(TOOL_COMMAND)
+                if c[2] and "--help" not in c[2] and "..." not in c[2] and not any("{" in a for a in c[2])]
+    assert {tool for _, tool, _ in commands} == {"eval", "scenarios", "render", "refine", "distill"}  # mjcf: no options
+    assert len(commands) >= 30, commands
+    failed = []
+    for where, tool, args in commands:
+        try:
+            _read_options(tool, args)
+        except SystemExit as stop:  # tyro's own errors (an unknown flag, a value it cannot read)
+            failed.append(f"{where}: {tool} {shlex.join(args)}: exit {stop.code}\n    "
+                          f"{' '.join(capsys.readouterr().err.split())[-300:]}")
+        except ValueError as err:
+            failed.append(f"{where}: {tool} {shlex.join(args)}: {err}")
+    assert not failed, "documented commands that fail:\n" + "\n".join(failed)
 
 
 def test_the_documented_training_commands_parse_and_validate(capsys):
