@@ -207,3 +207,18 @@ def test_a_policy_prints_as_one_line(policy_file):
     text = repr(pi)
     assert "\n" not in text and text.startswith(f"Policy(preset={pi.preset!r}, layers=22-")
     assert text.count("-") == len(pi.weights) and "-4," in text and "meta_" in text
+
+
+def test_the_readmes_policy_example_runs_as_written(capsys, monkeypatch):
+    """The README's block on flying an exported policy, as a flight engineer copies it (from the
+    repository's root, where its path points): the shipped policy gives one float32 action in
+    [-1, 1]^4 with the failed rotor's PWM observed at 0, and prints the file's metadata."""
+    block = (ROOT / "README.md").read_text().split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(ROOT)
+    namespace: dict = {}
+    exec(compile(block, "README.md", "exec"), namespace)
+    pi, obs, action = namespace["pi"], namespace["obs"], namespace["action"]
+    assert isinstance(pi, Policy) and obs[18] == 0.0
+    assert action.shape == (4,) and action.dtype == np.float32 and np.all(np.abs(action) <= 1.0)
+    np.testing.assert_array_equal(action, pi(obs[None])[0])
+    assert capsys.readouterr().out.split() == [pi.preset, *(str(v) for v in (pi.action_scale, pi.w_max, pi.u_hover))]
