@@ -25,7 +25,7 @@ from quadjax.cli.train import main
 from quadjax.policy.runtime import Policy
 from quadjax.runs import training
 from quadjax.runs.background import BackgroundWriter, host_snapshot
-from quadjax.runs.checkpoint import load_checkpoint, save_checkpoint
+from quadjax.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, warm_start
 from quadjax.runs.distributed import to_devices
 from quadjax.runs.training import TrainingDiverged, progress_bar_class, refine_run, train
 
@@ -459,14 +459,13 @@ def test_nan_stops_training_and_keeps_last_good_checkpoint(tmp_path):
 
 
 def test_warm_start_copies_networks_and_rejects_other_widths(tmp_path):
-    from quadjax.runs.checkpoint import CheckpointError, warm_start
-
     source = train(tiny_config(**{"run.total_steps": 40}), run_dir=tmp_path / "source", progress=False)
-    saved = Policy.load(source / "policy.npz")
+    # A run directory gives its best evaluation's networks (best_networks.msgpack, as best_policy.npz).
+    saved = Policy.load(source / "best_policy.npz")
 
     run = train(tiny_config(**{"run.total_steps": 20, "run.init_from": str(source), "sac.learning_starts": 100}),
                 run_dir=tmp_path / "warm", progress=False)
-    # No updates happened in the warm run (learning_starts > its length), so it exports the source's policy.
+    # No updates happened in the warm run (learning_starts > its length), so it exports the source's best policy.
     for a, b in zip(saved.weights, Policy.load(run / "policy.npz").weights, strict=True):
         np.testing.assert_array_equal(a, b)
 
@@ -648,6 +647,13 @@ def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     assert exported.metadata["meta_seed"] == int(best["seed"])
     assert exported.metadata["meta_failed_rotors"] == "1"  # the task it was trained on (paper_hover: rotor 1)
     assert jax.tree_util.tree_leaves(state.replicated.actor)[0].shape[0] == 2  # one learner per member
+    # One seed warm-starts from the population's run directory: its best member's networks.
+    single = make_trainer(tiny_config())
+    warm = warm_start(single.init(single.initial_key()), run)
+    kernel = single.policy_params(warm)["params"]["Dense_0"]["kernel"]
+    np.testing.assert_array_equal(exported.weights[0], np.asarray(kernel))
+    with pytest.raises(CheckpointError, match=r"has an array of shape \(2, [\d, ]+\) where this config needs"):
+        warm_start(single.init(single.initial_key()), run / "checkpoint.msgpack")  # the whole population
 
 
 def test_an_exported_policy_says_which_rotor_failures_it_was_trained_on():

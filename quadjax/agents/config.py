@@ -82,8 +82,9 @@ class RunConfig:
     run_root: str = "runs"
     """Folder under which each run gets its own directory."""
     init_from: str | None = None
-    """Warm start: a checkpoint file or run directory whose networks and entropy
-    temperature start this run (optimisers, buffer and envs start fresh); None: random init."""
+    """Warm start: a checkpoint or networks file, or a run directory (its best evaluation's
+    networks, best_networks.msgpack: one learner, also of a population), whose networks and
+    entropy temperature start this run (optimisers, buffer and envs start fresh); None: random init."""
     total_steps: int = 27_000
     """Vectorised env steps in the run (env transitions = this * sac.num_envs), rounded up to
     whole chunks of chunk_steps."""

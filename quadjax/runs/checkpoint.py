@@ -69,15 +69,18 @@ def save_networks(path: str | Path, state: Any) -> Path:
 
 
 def warm_start_file(source: str | Path) -> Path:
-    """The file `run.init_from = source` reads: `source` itself, or its checkpoint.msgpack where it
-    is a run directory; a relative path is looked up in the working directory, then in the
-    repository (presets name files shipped in policies/). CheckpointError where there is none."""
+    """The file `run.init_from = source` reads: `source` itself, or where it is a run directory its
+    best_networks.msgpack (the networks of its best evaluation: one learner, also from a
+    population) or, in a run with none, its checkpoint.msgpack; a relative path is looked up in
+    the working directory, then in the repository (presets name files shipped in policies/).
+    CheckpointError where there is none."""
     path = Path(source)
     if not path.exists() and not path.is_absolute():
         in_repo = Path(__file__).resolve().parents[2] / path  # this file is quadjax/runs/checkpoint.py
         path = in_repo if in_repo.exists() else path
     if path.is_dir():
-        path = path / "checkpoint.msgpack"
+        best = path / "best_networks.msgpack"
+        path = best if best.is_file() else path / "checkpoint.msgpack"
     if not path.is_file():
         raise CheckpointError(f"run.init_from: no checkpoint at {path}")
     return path
@@ -85,9 +88,10 @@ def warm_start_file(source: str | Path) -> Path:
 
 def warm_start(state: Any, source: str | Path) -> Any:
     """`state` with its networks and temperature taken from the checkpoint at
-    `source`: a checkpoint file, a run directory holding checkpoint.msgpack, or
-    a networks file written by `save_networks` (relative paths are looked up
-    in the working directory, then in the repository, where policies/ is).
+    `source`: a checkpoint file, a networks file written by `save_networks`, or a
+    run directory (its best evaluation's networks, else its checkpoint:
+    `warm_start_file`; relative paths are looked up in the working directory,
+    then in the repository, where policies/ is).
 
     Optimiser states, the replay buffer, environments and counters stay fresh,
     so a run on a new task (for example tracking after hover) starts from a
