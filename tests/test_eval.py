@@ -60,6 +60,8 @@ def test_metrics_of_synthetic_hover_with_known_answers():
     assert m["rmse_worst_flown"] == pytest.approx(expected_rmse1, rel=1e-5)
     assert m["max_err_worst"] == pytest.approx(4.0)  # the crashed seed's error, in its window
     assert m["max_err_mean"] == pytest.approx((0.1 + 0.5 + 4.0) / 3)
+    # ... and over the seeds that flew, as the report's table shows it beside their rmse
+    assert m["max_err_worst_flown"] == pytest.approx(0.5) and m["max_err_mean_flown"] == pytest.approx(0.3)
     assert m["yaw_rate_mean"] == pytest.approx((20 + 10 + 5) / 3)
 
 

@@ -65,8 +65,8 @@ def summary_table(results: dict) -> str:
         for name in names:
             m = _by_case(results["controllers"][name]["metrics"])[case]
             lines.append(f"| {case} | {name} | {m['crashes']}/{m['seeds']} | {fmt(m['rmse_mean_flown'])} | "
-                         f"{fmt(m['rmse_worst_flown'])} | {fmt(m['max_err_mean'])} | {fmt(m['max_err_worst'])} | "
-                         f"{fmt(m['yaw_rate_mean'], 1)} |")
+                         f"{fmt(m['rmse_worst_flown'])} | {fmt(m['max_err_mean_flown'])} | "
+                         f"{fmt(m['max_err_worst_flown'])} | {fmt(m['yaw_rate_mean'], 1)} |")
     first_metrics = _by_case(results["controllers"][names[0]]["metrics"])
     land = [c for c in _main_cases(results) if _touches_down(first_metrics[c])]
     if land:
@@ -281,9 +281,8 @@ policy). Policy: `{results['policy']}` (preset `{results['preset']}`); controlle
 
 Setup (SPEC section 5): rotor {results['failed_rotor']} fails at t = 0; {results['duration_s']:g} s per run
 (land ends at 20 s); {results['seeds']} perturbed starts per case, the same seeds for every controller and
-case; wind cases at V = {results['wind_level']:g} m/s. rmse and max err over t in [5, 40] s (land [5, 20] s):
-rmse over the seeds that did not crash, max err over every seed (a crashed seed's up to its crash); a crash is
-a non-finite state or an error above 3 m. Spin: mean |r| over
+case; wind cases at V = {results['wind_level']:g} m/s. rmse and max err over t in [5, 40] s (land [5, 20] s),
+over the seeds that did not crash; a crash is a non-finite state or an error above 3 m. Spin: mean |r| over
 the window. Simulation time ({results['total_cases']} cases x {results['seeds']} seeds, compile included):
 {timing}. Machine: {results['machine']}.
 

@@ -142,8 +142,9 @@ def summarize_seeds(maneuver: str, per_seed: Mapping[str, np.ndarray]) -> dict[s
     arrays of shape (seeds,)).
 
     rmse of a crashed seed counts as inf in rmse_mean/rmse_worst (the trainer's
-    pass test); `*_flown` figures are over the seeds that did not crash (nan if
-    all crashed). Touchdown figures (a maneuver that ends on the ground: land) are over the
+    pass test), and max_err_mean/max_err_worst take its error up to the crash (0 if it
+    crashed before the window); `*_flown` figures are over the seeds that did not crash
+    (nan if all crashed). Touchdown figures (a maneuver that ends on the ground: land) are over the
     seeds that did not crash."""
     crashed = np.asarray(per_seed["crashed"], bool)
     rmse = np.where(crashed, np.inf, np.asarray(per_seed["rmse"], float))
@@ -164,6 +165,8 @@ def summarize_seeds(maneuver: str, per_seed: Mapping[str, np.ndarray]) -> dict[s
         "rmse_worst_flown": over_ok(rmse, np.max),
         "max_err_mean": float(np.mean(max_err)),
         "max_err_worst": float(np.max(max_err)),
+        "max_err_mean_flown": over_ok(max_err, np.mean),
+        "max_err_worst_flown": over_ok(max_err, np.max),
         "yaw_rate_mean": float(np.mean(yaw)),
     }
     if ends_on_the_ground(maneuver):
