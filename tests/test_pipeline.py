@@ -175,6 +175,8 @@ def test_a_pipeline_stops_at_a_failed_or_interrupted_stage_and_resumes_from_it(t
     ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nargs = { iterations = 3 }\n', "args must be a table"),
     ('result = "x"\n[[stage]]\nname = "a"\ntool = "refine"\nset = { "vehicle.focus" = ["@b"] }\n',
      "stage a: vehicle.focus: @b: no stage before this one"),
+    ('result = "x"\n[sets.common]\n"eval.envs" = "8"\n[[stage]]\nname = "a"\ntool = "refine"\nsets = ["common"]\n',
+     r"stage a: eval\.envs is now eval\.seeds"),
 ])
 def test_a_bad_pipeline_file_is_an_error_that_names_the_problem(tmp_path, capsys, bad, named):
     path = tmp_path / "bad.toml"

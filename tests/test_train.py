@@ -313,6 +313,9 @@ def test_cli_reports_a_bad_warm_start_or_resume(tmp_path, capsys):
     # a dry run makes the checks the run would make before it starts: the warm start's file, the devices
     assert main(["--run.init-from", str(tmp_path / "nowhere"), "--run.num-seeds", "1", "--dry-run"]) == 2
     assert f"run.init_from: no checkpoint at {tmp_path / 'nowhere'}" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()  # a directory that is no training run (a pipeline run's top, say)
+    assert main(["--run.init-from", str(tmp_path / "empty"), "--run.num-seeds", "1", "--dry-run"]) == 2
+    assert "holds neither best_networks.msgpack nor checkpoint.msgpack" in capsys.readouterr().err
     assert main(["--run.num-seeds", "3", "--run.cpu-devices", "2", "--dry-run"]) == 2
     assert "run.num_seeds must be a multiple of the 2 devices" in capsys.readouterr().err
     assert main(["--run.num-seeds", "4", "--run.cpu-devices", "2", "--dry-run"]) == 0
@@ -652,7 +655,8 @@ def test_population_keeps_the_best_member_by_evaluation(tmp_path):
     warm = warm_start(single.init(single.initial_key()), run)
     kernel = single.policy_params(warm)["params"]["Dense_0"]["kernel"]
     np.testing.assert_array_equal(exported.weights[0], np.asarray(kernel))
-    with pytest.raises(CheckpointError, match=r"has an array of shape \(2, [\d, ]+\) where this config needs"):
+    with pytest.raises(CheckpointError, match=r"has an array of shape \(2, [\d, ]+\) where this config needs .* "
+                                              r"\(a population of 2 learners: warm-start from one, the run's best_"):
         warm_start(single.init(single.initial_key()), run / "checkpoint.msgpack")  # the whole population
 
 

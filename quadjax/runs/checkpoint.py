@@ -79,8 +79,11 @@ def warm_start_file(source: str | Path) -> Path:
         in_repo = Path(__file__).resolve().parents[2] / path  # this file is quadjax/runs/checkpoint.py
         path = in_repo if in_repo.exists() else path
     if path.is_dir():
-        best = path / "best_networks.msgpack"
-        path = best if best.is_file() else path / "checkpoint.msgpack"
+        best, last = path / "best_networks.msgpack", path / "checkpoint.msgpack"
+        if not (best.is_file() or last.is_file()):
+            raise CheckpointError(f"run.init_from: {path} holds neither best_networks.msgpack nor checkpoint.msgpack "
+                                  "(a training run directory does; a pipeline run's are its stages' folders)")
+        path = best if best.is_file() else last
     if not path.is_file():
         raise CheckpointError(f"run.init_from: no checkpoint at {path}")
     return path
@@ -114,7 +117,11 @@ def warm_start(state: Any, source: str | Path) -> Any:
                                   f"{err}") from err
         for got, want in zip(jax.tree_util.tree_leaves(value), jax.tree_util.tree_leaves(getattr(host, name))):
             if np.shape(got) != np.shape(want):
+                population = np.ndim(got) == np.ndim(want) + 1 and np.shape(got)[1:] == np.shape(want)
+                why = (f"a population of {np.shape(got)[0]} learners: warm-start from one, the run's "
+                       "best_networks.msgpack (written at its evaluations)" if population else
+                       "different network widths?")
                 raise CheckpointError(f"run.init_from: {name} in {path} has an array of shape {np.shape(got)} where "
-                                      f"this config needs {np.shape(want)} (different network widths?)")
+                                      f"this config needs {np.shape(want)} ({why})")
         changes[name] = to_devices(value, getattr(replicated, name))
     return state.replace(replicated=replicated.replace(**changes))

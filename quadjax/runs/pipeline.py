@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from quadjax.agents.config import list_presets, preset_dir
+from quadjax.agents.config import RENAMED_FIELDS, list_presets, preset_dir
 
 __all__ = ["STAGE_TOOLS", "Stage", "pipeline_file", "is_pipeline", "load_pipeline", "stages", "run_pipeline",
            "run_stage", "merge_logs", "pipeline_presets", "result_path", "PIPELINE_COPY", "PIPELINE_LOG"]
@@ -204,6 +204,8 @@ def stages(pipeline: Mapping[str, Any], out: str | Path, progress: bool = True) 
             overrides.update(pipeline["sets"][name])
         overrides.update(stage.get("set", {}))
         for field, value in overrides.items():
+            if field in RENAMED_FIELDS:  # refused here, not hours later when the stage starts
+                raise ValueError(f"stage {stage['name']}: {field} is now {RENAMED_FIELDS[field]}")
             flag = "--" + field.replace("_", "-")  # the commands' flags: --refine.transient-envs
             if isinstance(value, list):
                 try:
