@@ -167,15 +167,22 @@ def short_run(run_dir: Path | None = None) -> dict:
         return {"metrics": _rows(run / "metrics.csv"), "refine": _rows(run / "refine.csv")}
 
 
+HOVER_CHECK_FIGURES = ("crashes", "max_err_mean", "max_err_worst", "passed", "rmse_mean", "rmse_mean_flown",
+                       "rmse_worst", "rmse_worst_flown", "seeds", "success_rate", "threshold", "yaw_rate_mean")
+"""The figures of `hover_check` that are pinned: all it returned when the pins were recorded (a figure
+added since, such as max_err_worst_flown, is computed from these flights but was never pinned)."""
+
+
 def hover_checks(seeds: int = HOVER_SEEDS) -> dict:
-    """`hover_check` of every shipped policy (rmse figures as repr strings)."""
+    """`hover_check` of every shipped policy, its `HOVER_CHECK_FIGURES` (figures as repr strings);
+    KeyError if it no longer returns one of them."""
     from quadjax.inference import Policy
     from quadjax.rollout.evaluation import hover_check
 
     out = {}
     for name in SHIPPED:
         metrics = hover_check(Policy.load(POLICIES / f"{name}.npz"), seeds=seeds)
-        out[name] = {k: repr(v) for k, v in sorted(metrics.items())}
+        out[name] = {k: repr(metrics[k]) for k in HOVER_CHECK_FIGURES}
     return out
 
 

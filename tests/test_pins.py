@@ -21,6 +21,9 @@ def test_pins_are_one_set_per_machine_and_the_check_tells_bits_from_rounding(mon
     sets = pins.recorded()
     assert {"x86_64-v3", "x86_64-v4"} <= set(sets)
     assert all(set(figures) == {"short_run", "hover_checks"} for figures in sets.values())
+    # the hover check's pinned figures are the ones recorded, on every machine
+    assert all(set(policy) == set(pins.HOVER_CHECK_FIGURES) for figures in sets.values()
+               for policy in figures["hover_checks"].values())
     want = sets["x86_64-v4"]["hover_checks"]
     rounded = json.loads(json.dumps(want))
     rounded["paper_hover"]["rmse_worst"] = repr(float(want["paper_hover"]["rmse_worst"]) * (1 + 1e-6))
