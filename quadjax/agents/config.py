@@ -426,8 +426,8 @@ class EvalConfig:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run needs, one config per concern. Times are in vectorised env
-    steps (one step of every parallel env) unless a name (`_s`, `_deg`) or docstring says
-    otherwise (`eval.duration`: seconds)."""
+    steps (one step of every parallel env) unless a field's docstring says otherwise
+    (`eval.duration`: seconds)."""
 
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     """The run: name, seed, output folder, warm start, length, checkpoints and logging."""
