@@ -65,6 +65,22 @@ def test_metrics_of_synthetic_hover_with_known_answers():
     assert m["yaw_rate_mean"] == pytest.approx((20 + 10 + 5) / 3)
 
 
+
+def test_a_crash_before_the_metric_window_counts_0_in_the_all_seed_max_err():
+    """A seed that crashes at 3 s has no window rows: the all-seed max_err_mean takes its 0 (as the
+    summarize_seeds docstring says), the figures over the seeds that flew leave it out."""
+    rows = 4001
+    i = np.arange(rows)
+    err = np.zeros((rows, 2))
+    err[:, 0] = 0.1
+    err[:, 1] = np.where(i < 300, 0.0, 4.0)           # a crash at 3 s, before the window opens at 5 s
+    active, crashed = np.ones((rows, 2)), np.zeros((rows, 2))
+    active[301:, 1], crashed[300:, 1] = 0.0, 1.0
+    m = maneuver_metrics(synthetic(err, np.zeros((rows, 2)), active, crashed), "hover")
+    assert m["crashes"] == 1 and m["rmse_worst"] == np.inf
+    assert m["max_err_mean"] == pytest.approx(0.05) and m["max_err_worst"] == pytest.approx(0.1)
+    assert m["max_err_mean_flown"] == pytest.approx(0.1) and m["max_err_worst_flown"] == pytest.approx(0.1)
+
 def test_metrics_of_synthetic_landing():
     rows = 4001
     i = np.arange(rows)

@@ -102,8 +102,8 @@ def parse_config(default: TrainConfig, rest: list[str], prog: str, description: 
     cannot read ends the command with status 2 (tyro's own message); a value that fails
     `validate` raises ValueError naming the field, and a renamed field's old flag one naming
     its new flag."""
-    refuse_renamed(rest)
     if groups is None:
+        refuse_renamed(rest)  # (parse_options makes the check itself)
         config = _cli(TrainConfig, default=default, args=rest, prog=prog, description=description)
         return config.validate(num_processes=num_processes)
     return parse_options(default, rest, prog, description, groups, only=only)[0]
