@@ -3,8 +3,11 @@
 The kernels are this test's own interpreter (`sys.executable`), through a kernelspec written for
 the test, so the notebooks see exactly the installed quadjax and its pinned stack; they inherit
 this process's environment (conftest's XLA flags and compilation cache, MUJOCO_GL). Their time
-is almost all JAX compiles, one core each, so the three notebooks run at once (nbclient is
-asynchronous: three kernels, one event loop) and each test reports its own notebook.
+is almost all JAX compiles, one core each, so the notebooks run side by side (nbclient is
+asynchronous: several kernels, one event loop) and each test reports its own notebook. They run
+in two waves (`WAVES`): the maneuvers notebook's baseline flight is the program the dynamics
+notebook compiles (the same sizes), and a kernel finds it in the compilation cache only once the
+other kernel has written it there; side by side, both compiled it.
 """
 
 from __future__ import annotations
@@ -21,11 +24,14 @@ import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 EXPECTED = ("quickstart", "dynamics", "maneuvers")
+WAVES = (("quickstart", "dynamics"), ("maneuvers",))
+"""The notebooks that run side by side, wave after wave (every one in EXPECTED, once)."""
 KERNEL = "quadjax-test"
 
 
 def test_the_notebooks_are_there():
     assert sorted(p.stem for p in NOTEBOOKS.glob("*.ipynb")) == sorted(EXPECTED)
+    assert sorted(name for wave in WAVES for name in wave) == sorted(EXPECTED)
 
 
 async def _execute_all(clients: dict[str, nbclient.NotebookClient]) -> dict[str, BaseException | None]:
@@ -36,8 +42,10 @@ async def _execute_all(clients: dict[str, nbclient.NotebookClient]) -> dict[str,
             return err
         return None
 
-    results = await asyncio.gather(*(one(c) for c in clients.values()))
-    return dict(zip(clients, results))
+    results = {}
+    for wave in WAVES:
+        results.update(zip(wave, await asyncio.gather(*(one(clients[name]) for name in wave))))
+    return results
 
 
 @pytest.fixture(scope="module")
