@@ -20,11 +20,15 @@ if os.environ.get("QUADJAX_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimizat
 # loads this file in the controller before it starts them, and they inherit the
 # environment) and the subprocesses the tests start: the trainer tests compile the same
 # programs in several processes (a run, the same run killed and resumed), which then
-# compile once.
+# compile once. The process that made the folder removes it when it exits (about 40 MB a whole run); a
+# JAX_COMPILATION_CACHE_DIR set beforehand is used as it is and kept (a developer's cache across runs).
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    import atexit
+    import shutil
     import tempfile
 
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="quadjax-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import gc  # noqa: E402
