@@ -61,6 +61,7 @@ def executed(tmp_path_factory) -> dict[str, tuple[nbformat.NotebookNode, BaseExc
         mp.setenv("JUPYTER_PATH", str(root / "jupyter"))
         mp.setenv("QUADJAX_NOTEBOOK_SMOKE", "1")
         mp.setenv("MUJOCO_GL", "egl")
+        mp.setenv("TMPDIR", str(root))  # the smoke runs' output folders (tempfile.mkdtemp) go with this test's
         books, clients = {}, {}
         for name in EXPECTED:
             books[name] = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
