@@ -182,34 +182,33 @@ def _run_quadjax(spec: dict, clock: _Clock) -> None:
     trainer = make_trainer(config)
     state = trainer.init(jax.random.PRNGKey(config.run.seed))
     jax.block_until_ready(state)
-    chunks, chunk_s = 0, []
-    with tempfile.TemporaryDirectory() as tmp:  # the checked policy's file, removed with the folder
-        while True:
-            t = time.perf_counter()
-            state, metrics = trainer.chunk(state)
-            jax.block_until_ready(metrics)
-            chunk_s.append(time.perf_counter() - t)
-            chunks += 1
-            if clock.due():
-                def export(actor):
-                    return Policy.load(export_policy(
-                        f"{tmp}/policy.npz", actor, trainer.obs_mean, trainer.obs_std, action_scale=0.15,
-                        w_max=float(trainer.env.params.w_max), u_hover=float(trainer.env.params.u_hover),
-                        preset=config.vehicle.preset))
+    policy_file, chunks, chunk_s = Path(spec["out"]).with_suffix(".npz"), 0, []  # the last policy checked, kept
+    while True:
+        t = time.perf_counter()
+        state, metrics = trainer.chunk(state)
+        jax.block_until_ready(metrics)
+        chunk_s.append(time.perf_counter() - t)
+        chunks += 1
+        if clock.due():
+            def export(actor):
+                return Policy.load(export_policy(
+                    policy_file, actor, trainer.obs_mean, trainer.obs_std, action_scale=0.15,
+                    w_max=float(trainer.env.params.w_max), u_hover=float(trainer.env.params.u_hover),
+                    preset=config.vehicle.preset))
 
-                steps, updates = chunks * config.run.chunk_steps * config.sac.num_envs, int(state.replicated.updates)
-                actor = trainer.policy_params(state)  # what the trainer exports (the actor's moving average)
-                if clock.check(export(actor), steps, updates):
+            steps, updates = chunks * config.run.chunk_steps * config.sac.num_envs, int(state.replicated.updates)
+            actor = trainer.policy_params(state)  # what the trainer exports (the actor's moving average)
+            if clock.check(export(actor), steps, updates):
+                break
+            # The default pipeline refines SAC's policy through the simulator (on the clock); a policy
+            # that crashes from a few starts is worth it (the refinement's fresh failures repair those).
+            # As the pipeline stops at its first passing evaluation, the refinement stops at the first
+            # iterate that passes the check, judged every refine.eval_every chunks.
+            if config.refine.iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
+                refine_params(trainer, actor, config.refine.iterations, config.run.seed, refiner_cache,
+                              stop=lambda params, s=steps, u=updates: clock.check(export(params), s, u))
+                if clock.history[-1]["passed"] or clock.over():
                     break
-                # The default pipeline refines SAC's policy through the simulator (on the clock); a policy
-                # that crashes from a few starts is worth it (the refinement's fresh failures repair those).
-                # As the pipeline stops at its first passing evaluation, the refinement stops at the first
-                # iterate that passes the check, judged every refine.eval_every chunks.
-                if config.refine.iterations and clock.history[-1]["crashes"] <= REFINE_MAX_CRASHES:
-                    refine_params(trainer, actor, config.refine.iterations, config.run.seed, refiner_cache,
-                                  stop=lambda params, s=steps, u=updates: clock.check(export(params), s, u))
-                    if clock.history[-1]["passed"] or clock.over():
-                        break
     steady = chunk_s[1:] or chunk_s
     per_chunk = sum(steady) / len(steady)
     clock.finish(settings=dict(num_envs=config.sac.num_envs, updates_per_step=config.sac.updates_per_step,
