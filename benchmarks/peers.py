@@ -700,7 +700,7 @@ def main() -> None:
     parser.add_argument("--throughput-seconds", "--throughput_seconds", type=float, default=1.0)
     parser.add_argument("--no-mjx", "--no_mjx", action="store_true", help="leave MJX out of the throughput table")
     parser.add_argument("--log-dir", "--log_dir", default=None,
-                        help="per-trainer logs and check records (default: a temp dir)")
+                        help="per-trainer logs, check records and quadjax's last checked policy (default: a temp dir)")
     parser.add_argument("--reuse-logs", "--reuse_logs", action="store_true",
                         help="report the trainers from the records in --log-dir instead of running them")
     parser.add_argument("--no-write", "--no_write", action="store_true", help="print only; leave RESULTS.md alone")
