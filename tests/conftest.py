@@ -10,26 +10,52 @@ This must be set before JAX creates its CPU backend, hence at import time here.
 
 from __future__ import annotations
 
+import atexit
+import importlib.util
 import os
+import shutil
+import tempfile
 
 if os.environ.get("QUADJAX_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimization_level" not in os.environ.get(
         "XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
+
+def _run_folder(prefix: str) -> str:
+    """A new temporary folder, removed when the process that made it (pytest's controller) exits."""
+    path = tempfile.mkdtemp(prefix=prefix)
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
+
+
 # A persistent compilation cache shared by this test session, its xdist workers (pytest
 # loads this file in the controller before it starts them, and they inherit the
 # environment) and the subprocesses the tests start: the trainer tests compile the same
 # programs in several processes (a run, the same run killed and resumed), which then
-# compile once. The process that made the folder removes it when it exits (about 40 MB a whole run); a
+# compile once. The folder goes when the run ends (about 40 MB a whole run); a
 # JAX_COMPILATION_CACHE_DIR set beforehand is used as it is and kept (a developer's cache across runs).
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-    import atexit
-    import shutil
-    import tempfile
-
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="quadjax-jax-cache-")
-    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _run_folder("quadjax-jax-cache-")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
+
+
+def _installed_without_bytecode() -> bool:
+    """Whether the installed packages came without bytecode (uv compiles none unless asked; pip does),
+    judged by JAX's `__init__` (found, not imported)."""
+    return not os.path.exists(importlib.util.cache_from_source(importlib.util.find_spec("jax").origin))
+
+
+# Python's bytecode, shared the same way. Where PYTHONDONTWRITEBYTECODE is set (this project's
+# machines set it) and the packages were installed without bytecode, every one of the suite's twenty
+# or so Python processes (the workers, the training and peers subprocesses, the notebooks' kernels)
+# compiled the same sources again: 3 to 8 CPU seconds each. Then the suite's processes keep their
+# bytecode in a folder of the run's (PYTHONPYCACHEPREFIX), which goes when the run ends: nothing is
+# written beside the sources. A PYTHONPYCACHEPREFIX set beforehand is left alone.
+if (os.environ.get("PYTHONDONTWRITEBYTECODE") and "PYTHONPYCACHEPREFIX" not in os.environ
+        and _installed_without_bytecode()):
+    os.environ["PYTHONPYCACHEPREFIX"] = _run_folder("quadjax-pycache-")
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
 
 import gc  # noqa: E402
 

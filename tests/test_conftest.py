@@ -21,3 +21,26 @@ def test_the_compilation_cache_the_suite_makes_is_removed_when_it_exits(tmp_path
     assert made.parent == tmp_path and made.name.startswith("quadjax-jax-cache-"), made
     assert not made.exists(), f"{made} was left behind"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_without_bytecode_the_suites_processes_share_theirs_in_a_folder_removed_at_exit(tmp_path):
+    """Where PYTHONDONTWRITEBYTECODE is set and the packages came without bytecode (uv's install),
+    conftest.py gives the processes the suite starts one bytecode folder (PYTHONPYCACHEPREFIX) in the
+    temporary folder: a child process writes its bytecode there, and the folder goes at exit."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
+    env.update(TMPDIR=str(tmp_path), PYTHONDONTWRITEBYTECODE="1")
+    code = ("import os, subprocess, sys; sys.path.insert(0, sys.argv[1]); import conftest; "
+            "prefix = os.environ.get('PYTHONPYCACHEPREFIX'); "
+            "subprocess.run([sys.executable, '-c', 'import email.mime.text'], check=True); "
+            "print(prefix, 'PYTHONDONTWRITEBYTECODE' in os.environ, conftest._installed_without_bytecode(), "
+            "sum(len(files) for _, _, files in os.walk(prefix)) if prefix else 0)")
+    out = subprocess.run([sys.executable, "-c", code, str(TESTS)], env=env, capture_output=True, text=True,
+                         timeout=120, check=True)
+    prefix, still_set, without, written = out.stdout.split()[-4:]
+    if without == "False":  # bytecode installed beside the sources (pip): conftest leaves Python's settings alone
+        assert prefix == "None" and still_set == "True"
+        return
+    made = Path(prefix)
+    assert made.parent == tmp_path and made.name.startswith("quadjax-pycache-"), made
+    assert still_set == "False" and int(written) > 0  # the child wrote its bytecode into the folder
+    assert not made.exists(), f"{made} was left behind"
