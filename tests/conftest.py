@@ -49,7 +49,7 @@ def _installed_without_bytecode() -> bool:
 # Python's bytecode, shared the same way. Where PYTHONDONTWRITEBYTECODE is set (this project's
 # machines set it) and the packages were installed without bytecode, every one of the suite's twenty
 # or so Python processes (the workers, the training and peers subprocesses, the notebooks' kernels)
-# compiled the same sources again: 3 to 8 CPU seconds each. Then the suite's processes keep their
+# compiled the same sources again: 3 to 7 CPU seconds each. Then the suite's processes keep their
 # bytecode in a folder of the run's (PYTHONPYCACHEPREFIX), which goes when the run ends: nothing is
 # written beside the sources. A PYTHONPYCACHEPREFIX set beforehand is left alone.
 if (os.environ.get("PYTHONDONTWRITEBYTECODE") and "PYTHONPYCACHEPREFIX" not in os.environ
