@@ -14,6 +14,7 @@ import atexit
 import importlib.util
 import os
 import shutil
+import sys
 import tempfile
 
 if os.environ.get("QUADJAX_TEST_XLA_OPT", "0") != "1" and "xla_backend_optimization_level" not in os.environ.get(
@@ -42,8 +43,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 
 def _installed_without_bytecode() -> bool:
     """Whether the installed packages came without bytecode (uv compiles none unless asked; pip does),
-    judged by JAX's `__init__` (found, not imported)."""
-    return not os.path.exists(importlib.util.cache_from_source(importlib.util.find_spec("jax").origin))
+    judged by JAX's `__init__` (found, not imported): no bytecode in the `__pycache__` beside it."""
+    folder, name = os.path.split(importlib.util.find_spec("jax").origin)
+    pyc = f"{os.path.splitext(name)[0]}.{sys.implementation.cache_tag}.pyc"
+    return not os.path.exists(os.path.join(folder, "__pycache__", pyc))
 
 
 # Python's bytecode, shared the same way. Where PYTHONDONTWRITEBYTECODE is set (this project's
@@ -56,6 +59,8 @@ if (os.environ.get("PYTHONDONTWRITEBYTECODE") and "PYTHONPYCACHEPREFIX" not in o
         and _installed_without_bytecode()):
     os.environ["PYTHONPYCACHEPREFIX"] = _run_folder("quadjax-pycache-")
     del os.environ["PYTHONDONTWRITEBYTECODE"]
+    # This process too, from here on (its imports below, JAX's among them, are then ready for the workers).
+    sys.pycache_prefix, sys.dont_write_bytecode = os.environ["PYTHONPYCACHEPREFIX"], False
 
 import gc  # noqa: E402
 

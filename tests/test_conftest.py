@@ -31,9 +31,12 @@ def test_without_bytecode_the_suites_processes_share_theirs_in_a_folder_removed_
     env.update(TMPDIR=str(tmp_path), PYTHONDONTWRITEBYTECODE="1")
     code = ("import os, subprocess, sys; sys.path.insert(0, sys.argv[1]); import conftest; "
             "prefix = os.environ.get('PYTHONPYCACHEPREFIX'); "
+            "mime = lambda: sum(1 for d, _, files in os.walk(prefix or '.') for f in files "
+            "                   if d.endswith(os.path.join('email', 'mime')) and f.startswith('text.')); "
+            "before = mime(); "
             "subprocess.run([sys.executable, '-c', 'import email.mime.text'], check=True); "
             "print(prefix, 'PYTHONDONTWRITEBYTECODE' in os.environ, conftest._installed_without_bytecode(), "
-            "sum(len(files) for _, _, files in os.walk(prefix)) if prefix else 0)")
+            "int(before == 0 and mime() == 1))")
     out = subprocess.run([sys.executable, "-c", code, str(TESTS)], env=env, capture_output=True, text=True,
                          timeout=120, check=True)
     prefix, still_set, without, written = out.stdout.split()[-4:]
@@ -42,5 +45,5 @@ def test_without_bytecode_the_suites_processes_share_theirs_in_a_folder_removed_
         return
     made = Path(prefix)
     assert made.parent == tmp_path and made.name.startswith("quadjax-pycache-"), made
-    assert still_set == "False" and int(written) > 0  # the child wrote its bytecode into the folder
+    assert still_set == "False" and written == "1"  # the child wrote its bytecode of email.mime.text there
     assert not made.exists(), f"{made} was left behind"
