@@ -40,7 +40,6 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 
-
 def _installed_without_bytecode() -> bool:
     """Whether the installed packages came without bytecode (uv compiles none unless asked; pip does),
     judged by JAX's `__init__` (found, not imported): no bytecode in the `__pycache__` beside it."""

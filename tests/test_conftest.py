@@ -31,8 +31,9 @@ def test_without_bytecode_the_suites_processes_share_theirs_in_a_folder_removed_
     env.update(TMPDIR=str(tmp_path), PYTHONDONTWRITEBYTECODE="1")
     code = ("import os, subprocess, sys; sys.path.insert(0, sys.argv[1]); import conftest; "
             "prefix = os.environ.get('PYTHONPYCACHEPREFIX'); "
-            "mime = lambda: sum(1 for d, _, files in os.walk(prefix or '.') for f in files "
-            "                   if d.endswith(os.path.join('email', 'mime')) and f.startswith('text.')); "
+            "mime = lambda: sum(1 for d, _, files in os.walk(prefix) for f in files "
+            "                   if d.endswith(os.path.join('email', 'mime')) and f.startswith('text.')) "
+            "               if prefix else 0; "
             "before = mime(); "
             "subprocess.run([sys.executable, '-c', 'import email.mime.text'], check=True); "
             "print(prefix, 'PYTHONDONTWRITEBYTECODE' in os.environ, conftest._installed_without_bytecode(), "
